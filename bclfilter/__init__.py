@@ -1,0 +1,7 @@
+"""bclfilter: BCLNet (Miao et al., AAAI 2024) as an OpenCV-style correspondence filter."""
+
+from .model import BCLNet, BCLNetConfig, BCLNetOutput
+
+__version__ = "0.1.0"
+
+__all__ = ["BCLNet", "BCLNetConfig", "BCLNetOutput", "__version__"]

@@ -1,0 +1,112 @@
+"""BCLNet: two pruning modules, a weighted eight-point and full-size verification."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from ..geometry import symmetric_epipolar_distance, weighted_eight_point
+from .config import BCLNetConfig
+from .pruning_module import PruningModule
+
+
+@dataclass
+class BCLNetOutput:
+    """What ``BCLNet.forward`` returns (B pairs, N input correspondences, N1 = floor(N*ratio),
+    N2 = floor(N1*ratio)).
+
+    Attributes:
+        logits: the five logit tensors the loss supervises, ``[w0 (B, N), w1 (B, N),
+            w0' (B, N1), w1' (B, N1), m (B, N2)]``. w0'/w1' follow the order of ``kept[0]``,
+            m the order of ``kept[1]``.
+        kept: ``[idx0 (B, N1), idx1 (B, N2)]`` int64 indices INTO THE INPUT of the points kept
+            by pruning module 0 and 1 (highest w1, resp. w1', first), so labels can be
+            gathered outside the model: ``labels[:, idx0]`` pairs with w0'/w1'.
+        E_hat: ``(B, 3, 3)`` essential matrix of the weighted eight-point, unit Frobenius norm
+            (sign arbitrary), convention ``x2^T E x1 = 0``.
+        residuals: ``(B, N)`` symmetric epipolar distance of every input under ``E_hat``
+            (normalised coordinates): the full-size verification.
+        scores: ``(B, N)`` inlier score in [0, 1], the per-correspondence weight omega of the
+            final verification: ``scores = th / (th + residuals)`` with ``th`` the inlier
+            threshold (1e-4). It is 1 on the epipolar curve, exactly 0.5 at the threshold, and
+            ``scores > 0.5`` is the same decision as ``residuals < th``.
+        eight_point_weights: ``(B, N2)`` normalised weights the eight-point used on ``kept[1]``.
+    """
+
+    logits: list[torch.Tensor]
+    kept: list[torch.Tensor]
+    E_hat: torch.Tensor
+    residuals: torch.Tensor
+    scores: torch.Tensor
+    eight_point_weights: torch.Tensor
+
+    @property
+    def inliers(self) -> torch.Tensor:
+        """``(B, N)`` bool: full-size verification ``residuals < inlier_threshold``."""
+        return self.scores > 0.5
+
+
+class BCLNet(nn.Module):
+    """BCLNet (Miao et al., AAAI 2024).
+
+    Args:
+        config: a ``BCLNetConfig`` (default: the outdoor model, 150 clusters).
+
+    ``forward(x)``: ``x (B, N, 4)`` correspondences ``[x1 y1 x2 y2]`` normalised by each
+    camera's intrinsics; ``N >= config.min_correspondences`` (32 by default), else
+    ``ValueError``. Returns a ``BCLNetOutput``.
+    """
+
+    def __init__(self, config: BCLNetConfig | None = None):
+        super().__init__()
+        self.config = config = config or BCLNetConfig()
+        common = dict(channels=config.channels, clusters=config.clusters, heads=config.heads,
+                      reduction=config.reduction)
+        self.pruning_0 = PruningModule(4, k=config.knn[0], groups=config.groups[0], head=False,
+                                       **common)
+        self.pruning_1 = PruningModule(6, k=config.knn[1], groups=config.groups[1], head=True,
+                                       **common)
+        self.official_names = {"pruning_0": "ds_0", "pruning_1": "ds_1"}
+
+    def forward(self, x: torch.Tensor) -> BCLNetOutput:
+        if x.dim() != 3 or x.shape[-1] != 4:
+            raise ValueError(f"BCLNet expects correspondences of shape (B, N, 4), "
+                             f"got {tuple(x.shape)}")
+        b, n, _ = x.shape
+        n_min = self.config.min_correspondences
+        if n < n_min:
+            raise ValueError(f"BCLNet needs at least {n_min} correspondences per pair "
+                             f"(k-NN graphs of k={self.config.knn} and an eight-point on "
+                             f"N/4 >= 8 points), got N={n}")
+        ratio = self.config.ratio
+
+        # Pruning module 0 on all N points.
+        _, w0, w1 = self.pruning_0(x.transpose(1, 2))
+        n1 = int(n * ratio)
+        w1_kept, idx0 = torch.topk(w1, n1, dim=1, sorted=True)
+        x1 = torch.gather(x, 1, idx0.unsqueeze(-1).expand(b, n1, 4))
+        w0_kept = torch.gather(w0, 1, idx0)
+        weights = torch.relu(torch.tanh(torch.stack([w0_kept, w1_kept], dim=-1))).detach()
+
+        # Pruning module 1 on the kept half, with module 0's weights as extra channels.
+        feats, w0b, w1b = self.pruning_1(torch.cat([x1, weights], dim=-1).transpose(1, 2))
+        n2 = int(n1 * ratio)
+        idx1_local = torch.topk(w1b, n2, dim=1, sorted=True)[1]
+        x2 = torch.gather(x1, 1, idx1_local.unsqueeze(-1).expand(b, n2, 4))
+        feats = torch.gather(feats, 2, idx1_local.unsqueeze(1).expand(b, feats.shape[1], n2))
+        head = self.pruning_1.predict_head(feats)                    # (B, 2, N2)
+        mask_logit, weight_logit = head[:, 0], head[:, 1]
+
+        # Weighted eight-point on the N2 survivors, then full-size verification.
+        w = torch.exp(weight_logit) * torch.sigmoid(mask_logit)
+        w = w / (w.sum(dim=-1, keepdim=True) + 1e-5)
+        e_hat = weighted_eight_point(x2, w)
+        residuals = symmetric_epipolar_distance(x, e_hat)
+        th = self.config.inlier_threshold
+        scores = th / (th + residuals)
+        return BCLNetOutput(
+            logits=[w0, w1, w0b, w1b, mask_logit],
+            kept=[idx0, torch.gather(idx0, 1, idx1_local)],
+            E_hat=e_hat, residuals=residuals, scores=scores, eight_point_weights=w)

@@ -1,0 +1,102 @@
+import pytest
+import torch
+
+from bclfilter.model import BCLNet, BCLNetConfig
+
+
+@pytest.fixture(scope="module")
+def model():
+    torch.manual_seed(0)
+    return BCLNet(BCLNetConfig()).eval()
+
+
+def _x(b, n, seed=0, dtype=torch.float32):
+    g = torch.Generator().manual_seed(seed)
+    return (torch.rand(b, n, 4, generator=g, dtype=torch.float64) * 2 - 1).to(dtype)
+
+
+def test_parameter_count_matches_the_paper_model(model):
+    assert sum(p.numel() for p in model.parameters()) == 4_872_694
+    assert len(model.state_dict()) == 1160
+
+
+@pytest.mark.parametrize("b,n", [(1, 32), (2, 100), (3, 257)])
+def test_output_shapes(model, b, n):
+    with torch.no_grad():
+        out = model(_x(b, n))
+    n1, n2 = n // 2, (n // 2) // 2
+    assert [t.shape for t in out.logits] == [(b, n), (b, n), (b, n1), (b, n1), (b, n2)]
+    assert [t.shape for t in out.kept] == [(b, n1), (b, n2)]
+    assert out.E_hat.shape == (b, 3, 3)
+    assert out.residuals.shape == (b, n) and out.scores.shape == (b, n)
+    assert torch.allclose(out.E_hat.flatten(1).norm(dim=1), torch.ones(b))
+    assert ((out.scores >= 0) & (out.scores <= 1)).all()
+    assert torch.equal(out.inliers, out.residuals < model.config.inlier_threshold)
+    # kept[1] is a subset of kept[0], both index the input.
+    for i in range(b):
+        assert set(out.kept[1][i].tolist()) <= set(out.kept[0][i].tolist())
+        assert len(set(out.kept[0][i].tolist())) == n1
+
+
+def test_kept_points_are_the_top_w1(model):
+    with torch.no_grad():
+        out = model(_x(1, 80))
+    w1 = out.logits[1][0]
+    kept = out.kept[0][0]
+    assert w1[kept].min() >= w1[~torch.isin(torch.arange(80), kept)].max()
+    assert (w1[kept][1:] <= w1[kept][:-1]).all()  # highest first
+
+
+def test_score_mapping(model):
+    with torch.no_grad():
+        out = model(_x(1, 64))
+    th = model.config.inlier_threshold
+    assert torch.allclose(out.scores, th / (th + out.residuals))
+
+
+def test_permutation_equivariance(model):
+    m = model.double()
+    try:
+        x = _x(2, 96, seed=3, dtype=torch.float64)
+        perm = torch.randperm(96, generator=torch.Generator().manual_seed(1))
+        with torch.no_grad():
+            a, b = m(x), m(x[:, perm])
+        for i in (0, 1):
+            assert torch.allclose(a.logits[i][:, perm], b.logits[i], atol=1e-9)
+        assert torch.allclose(a.residuals[:, perm], b.residuals, rtol=1e-7, atol=1e-12)
+        assert torch.allclose(a.scores[:, perm], b.scores, atol=1e-9)
+        sign = torch.sign((a.E_hat * b.E_hat).sum(dim=(1, 2))).view(-1, 1, 1)
+        assert torch.allclose(a.E_hat, sign * b.E_hat, atol=1e-9)
+        # The same input points are kept, in the same order: b.kept indexes the permuted input.
+        for j in (0, 1):
+            assert torch.equal(perm[b.kept[j]], a.kept[j])
+        for j in (2, 3, 4):
+            assert torch.allclose(a.logits[j], b.logits[j], atol=1e-9)
+    finally:
+        model.float()
+
+
+@pytest.mark.parametrize("n", [0, 8, 31])
+def test_too_few_correspondences_is_a_clear_error(model, n):
+    with pytest.raises(ValueError, match=r"at least 32 correspondences.*N=%d" % n):
+        model(_x(1, n) if n else torch.zeros(1, 0, 4))
+
+
+def test_bad_shape(model):
+    with pytest.raises(ValueError, match=r"\(B, N, 4\)"):
+        model(torch.zeros(10, 4))
+
+
+def test_train_mode_is_differentiable():
+    torch.manual_seed(0)
+    m = BCLNet(BCLNetConfig(clusters=8)).train()
+    out = m(_x(2, 64))
+    loss = sum(t.sum() for t in out.logits) + out.E_hat.abs().sum()
+    loss.backward()
+    grads = {name: p.grad for name, p in m.named_parameters()}
+    head = [g for name, g in grads.items() if "pruning_1.head" in name and "shortcut" not in name]
+    assert head and all(g is not None and torch.isfinite(g).all() for g in head)
+    # The stem of module 0 gets gradient too: the loss reaches the first layer.
+    assert grads["pruning_0.stem.conv.weight"].abs().sum() > 0
+    # Shortcuts of identity ResNet blocks are kept only for checkpoint compatibility.
+    assert grads["pruning_0.encoder.0.shortcut.weight"] is None
