@@ -211,7 +211,9 @@ def weighted_eight_point(x: torch.Tensor, weights: torch.Tensor) -> torch.Tensor
     return e.reshape(x.shape[0], 3, 3)
 
 
-def symmetric_epipolar_distance(x: torch.Tensor, E: torch.Tensor, eps: float = 1e-15) -> torch.Tensor:
+def symmetric_epipolar_distance(
+    x: torch.Tensor, E: torch.Tensor, eps: float = 1e-15
+) -> torch.Tensor:
     """Squared symmetric epipolar distance, as the official network's verification step.
 
     ``d = (x2^T E x1)^2 * (1 / ((E x1)_0^2 + (E x1)_1^2 + eps)
@@ -409,7 +411,12 @@ def recover_pose(
     # the cameraMatrix keyword selects the (E, points1, points2, cameraMatrix) overload (OpenCV 5)
     n_good, R, t, out_mask = cv2.recoverPose(E64, p1, p2, cameraMatrix=np.eye(3), **kwargs)
     inliers = np.asarray(out_mask).reshape(-1) > 0  # OpenCV returns (N, 1) uint8, 0/1 or 0/255
-    return np.asarray(R, dtype=np.float64), np.asarray(t, dtype=np.float64).reshape(3), inliers, int(n_good)
+    return (
+        np.asarray(R, dtype=np.float64),
+        np.asarray(t, dtype=np.float64).reshape(3),
+        inliers,
+        int(n_good),
+    )
 
 
 def virtual_correspondences(E: np.ndarray, step: float = 0.1) -> np.ndarray:

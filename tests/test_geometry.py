@@ -93,7 +93,9 @@ def explicit_episym(x: np.ndarray, E: np.ndarray, eps: float = 1e-15) -> np.ndar
             l2 = E[b] @ p1
             l1 = E[b].T @ p2
             r = p2 @ E[b] @ p1
-            out[b, i] = r**2 * (1 / (l2[0] ** 2 + l2[1] ** 2 + eps) + 1 / (l1[0] ** 2 + l1[1] ** 2 + eps))
+            out[b, i] = r**2 * (
+                1 / (l2[0] ** 2 + l2[1] ** 2 + eps) + 1 / (l1[0] ** 2 + l1[1] ** 2 + eps)
+            )
     return out
 
 
@@ -132,11 +134,15 @@ def test_normalize_batched_and_broadcast(B, N):
     K = torch.tensor(K_SKEW).expand(B, 3, 3).clone()
     K[:, 0, 0] += torch.arange(B, dtype=torch.float64) * 50
     out = normalize_keypoints(kp, K)
-    ref = (torch.cat([kp, torch.ones(B, N, 1, dtype=kp.dtype)], -1) @ torch.linalg.inv(K).transpose(1, 2))
+    ref = torch.cat([kp, torch.ones(B, N, 1, dtype=kp.dtype)], -1) @ torch.linalg.inv(K).transpose(
+        1, 2
+    )
     assert out.shape == (B, N, 2)
     torch.testing.assert_close(out, ref[..., :2])
     # one K for the whole batch broadcasts
-    torch.testing.assert_close(normalize_keypoints(kp, K[0]), normalize_keypoints(kp, K[:1]).expand(B, N, 2))
+    torch.testing.assert_close(
+        normalize_keypoints(kp, K[0]), normalize_keypoints(kp, K[:1]).expand(B, N, 2)
+    )
 
 
 @pytest.mark.parametrize("device", DEVICES)
@@ -151,7 +157,9 @@ def test_normalize_correspondences_different_cameras(device):
     def t(a):
         return torch.as_tensor(a, device=device)
 
-    out = normalize_correspondences(t(kp1[:, :2])[None], t(kp2[:, :2])[None], t(K1)[None], t(K2)[None])
+    out = normalize_correspondences(
+        t(kp1[:, :2])[None], t(kp2[:, :2])[None], t(K1)[None], t(K2)[None]
+    )
     assert out.shape == (1, 30, 4)
     torch.testing.assert_close(out[0].cpu(), torch.as_tensor(np.concatenate([x1, x2], -1)))
 
@@ -336,7 +344,9 @@ def test_rotation_error_known_angle():
     Rs = torch.as_tensor(np.stack([R, R.T, np.eye(3)]))
     err_t = rotation_error_deg(Rs, torch.eye(3, dtype=torch.float64).expand(3, 3, 3))
     assert isinstance(err_t, torch.Tensor) and err_t.shape == (3,)
-    torch.testing.assert_close(err_t, torch.tensor([10.0, 10.0, 0.0], dtype=torch.float64), atol=1e-6, rtol=0)
+    torch.testing.assert_close(
+        err_t, torch.tensor([10.0, 10.0, 0.0], dtype=torch.float64), atol=1e-6, rtol=0
+    )
     # 180 degrees: acos argument clamped, no NaN
     err_180 = rotation_error_deg(rotation([0, 0, 1], 180.0) * (1 + 1e-12), np.eye(3))
     np.testing.assert_allclose(err_180, 180.0, atol=1e-3)
@@ -345,8 +355,12 @@ def test_rotation_error_known_angle():
 def test_translation_error():
     t = np.array([0.2, -0.5, 1.0])
     np.testing.assert_allclose(translation_error_deg(t, -3.0 * t), 0.0, atol=1e-5)
-    np.testing.assert_allclose(translation_error_deg(np.array([1.0, 0, 0]), np.array([0, 2.0, 0])), 90.0)
-    np.testing.assert_allclose(translation_error_deg(np.array([1.0, 1.0, 0]), np.array([-1.0, 0, 0])), 45.0)
+    np.testing.assert_allclose(
+        translation_error_deg(np.array([1.0, 0, 0]), np.array([0, 2.0, 0])), 90.0
+    )
+    np.testing.assert_allclose(
+        translation_error_deg(np.array([1.0, 1.0, 0]), np.array([-1.0, 0, 0])), 45.0
+    )
     tt = torch.tensor([[1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
     out = translation_error_deg(tt[..., None], torch.tensor([[-1.0, 0.0, 0.0], [1.0, 0.0, 0.0]]))
     assert isinstance(out, torch.Tensor) and out.shape == (2,)
@@ -399,7 +413,9 @@ def test_virtual_correspondences():
     E = essential_from_pose(torch.as_tensor(R), torch.as_tensor(t)).numpy()
     v = virtual_correspondences(E)
     assert v.shape == (400, 4) and v.dtype == np.float32
-    d = symmetric_epipolar_distance(torch.as_tensor(v, dtype=torch.float64)[None], torch.as_tensor(E)[None])
+    d = symmetric_epipolar_distance(
+        torch.as_tensor(v, dtype=torch.float64)[None], torch.as_tensor(E)[None]
+    )
     assert d.max().item() < 1e-8
     # the grid points were only moved onto the geometry, not replaced
     g = np.arange(-1, 1, 0.1)
@@ -420,7 +436,11 @@ SHAPE_CASES = [
     (normalize_keypoints, (_T(5, 2), _T(3, 4)), r"\(\*, 3, 3\)"),
     (normalize_keypoints, (_T(2, 5, 2), _I.expand(3, 3, 3)), r"broadcast"),
     (normalize_correspondences, (_T(5, 2), _T(6, 2), _I, _I), r"same N"),
-    (normalize_correspondences, (_T(5, 2), _T(5, 2), _I, _T(2, 3)), r"K2 must have shape \(\*, 3, 3\)"),
+    (
+        normalize_correspondences,
+        (_T(5, 2), _T(5, 2), _I, _T(2, 3)),
+        r"K2 must have shape \(\*, 3, 3\)",
+    ),
     (weighted_eight_point, (_T(5, 4), _T(5)), r"\(B, N, 4\)"),
     (weighted_eight_point, (_T(2, 5, 4), _T(2, 6)), r"\(B, N\)"),
     (symmetric_epipolar_distance, (_T(2, 5, 3), _T(2, 3, 3)), r"\(B, N, 4\)"),
