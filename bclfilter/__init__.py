@@ -1,7 +1,8 @@
 """bclfilter: BCLNet (Miao et al., AAAI 2024) as an OpenCV-style correspondence filter."""
 
 from .model import BCLNet, BCLNetConfig, BCLNetOutput
+from .weights import WeightsError, load_model
 
 __version__ = "0.1.0"
 
-__all__ = ["BCLNet", "BCLNetConfig", "BCLNetOutput", "__version__"]
+__all__ = ["BCLNet", "BCLNetConfig", "BCLNetOutput", "WeightsError", "__version__", "load_model"]
