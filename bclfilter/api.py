@@ -1,0 +1,771 @@
+"""The user surface: an OpenCV-shaped ``find_essential_bcl``, ``filter_matches`` and ``BCLFilter``.
+
+    E, mask = bclfilter.find_essential_bcl(pts1, pts2, K)            # like cv2.findEssentialMat
+    _, R, t, _ = cv2.recoverPose(E, pts1, pts2, cameraMatrix=K, mask=mask)
+
+    good = bclfilter.filter_matches(kp1, kp2, matches, K1, K2)       # cv2.KeyPoint / DMatch in,
+                                                                     # the same types out
+    bcl = bclfilter.BCLFilter(device="cuda")                         # model loaded once
+    results = bcl.find_essential_batch([(p1, p2, K1, K2), ...])      # one forward per N
+
+Decisions (the OpenCV documentation is silent on a learned filter, so these are ours):
+
+* ``threshold`` is in PIXELS, as in OpenCV, and becomes ``threshold / f`` in normalised
+  coordinates with ``f`` the mean of ``fx, fy`` of both cameras (what OpenCV does in its
+  two-camera overload). A point is an inlier iff its squared Sampson distance in normalised
+  coordinates is ``<= (threshold / f) ** 2``, over ALL input points, whichever estimator
+  produced ``E`` (see ``bclfilter.pipeline``).
+* ``method`` picks the robust estimator that refines the network's estimate on the points the
+  network accepts: ``cv2.USAC_MAGSAC`` (default), ``cv2.RANSAC``, ``cv2.LMEDS``, the other
+  ``cv2.USAC_*`` flags; ``cv2.USAC_PROSAC`` samples all points in the order of BCLNet's
+  inlier probabilities. ``refine=None`` is the paper's network-only path (E from the
+  network's weighted eight-point); ``refine="poselib"`` etc. names a backend directly and
+  must agree with ``method`` if both are given.
+* Without trained weights (none shipped, ``$BCLFILTER_WEIGHTS`` unset) every call warns once
+  and falls back to USAC_MAGSAC on all points; ``info["fallback"]`` says why. The same
+  fallback covers fewer than ``model.config.min_correspondences`` (32) points and a
+  degenerate network result.
+* ``E`` is always one ``(3, 3)`` float64 solution (OpenCV may stack several as ``(3k, 3)``),
+  with unit Frobenius norm; ``mask`` is ``(N, 1)`` uint8 of 0/1. If even the fallback finds no
+  model, ``E`` is ``None`` and ``mask`` all zeros (with a warning).
+* Bad input raises ``ValueError`` (shapes, sizes, values) or ``TypeError`` (types), naming
+  what was expected and what was given. Fewer than 5 points raise in ``find_essential_bcl``
+  (as OpenCV does); ``filter_matches`` returns an empty result for them (a filter that can
+  verify nothing keeps nothing), with the reason in ``info["fallback"]``.
+"""
+
+from __future__ import annotations
+
+import inspect
+import math
+import numbers
+import os
+import time
+import warnings
+from typing import Any, Sequence
+
+import cv2
+import numpy as np
+import torch
+
+from .estimators import EssentialEstimate
+from .model import BCLNet
+from .pipeline import PipelineResult, estimate_normalized_batch
+from .weights import WeightsError, default_weights_path, load_model
+
+__all__ = ["BCLFilter", "BCLFilterWarning", "filter_matches", "find_essential_bcl",
+           "intrinsics_from_image_size"]
+
+
+class BCLFilterWarning(UserWarning):
+    """The filter ran without the network (no weights) or found no model at all."""
+
+
+_METHODS = {
+    cv2.RANSAC: "RANSAC", cv2.LMEDS: "LMEDS", cv2.USAC_DEFAULT: "USAC_DEFAULT",
+    cv2.USAC_MAGSAC: "USAC_MAGSAC", cv2.USAC_PROSAC: "USAC_PROSAC",
+    cv2.USAC_ACCURATE: "USAC_ACCURATE", cv2.USAC_FAST: "USAC_FAST",
+}
+_ALIASES = {"MAGSAC": "USAC_MAGSAC", "PROSAC": "USAC_PROSAC", "USAC": "USAC_DEFAULT",
+            "ACCURATE": "USAC_ACCURATE", "FAST": "USAC_FAST"}
+_BACKEND_NAMES = (*_METHODS.values(), "POSELIB")
+_DIST_SIZES = (0, 4, 5, 8, 12, 14)
+_UNSET: Any = type("_Unset", (), {"__repr__": lambda self: "<unset>"})()
+
+
+# ----------------------------------------------------------------------------------------------
+# input checks (the public boundary)
+# ----------------------------------------------------------------------------------------------
+
+
+def _caller_level() -> int:
+    """``stacklevel`` for ``warnings.warn`` that points at the first frame outside this file."""
+    frame, level = inspect.currentframe(), 1
+    while frame is not None and frame.f_code.co_filename == __file__:
+        frame, level = frame.f_back, level + 1
+    return level - 1
+
+
+def _numeric_array(name: str, value, expected: str) -> np.ndarray:
+    if isinstance(value, (str, bytes)):
+        raise TypeError(f"{name} must be {expected} of real numbers, got {type(value).__name__}")
+    if isinstance(value, torch.Tensor):
+        value = value.detach().cpu().numpy()
+    try:
+        arr = np.asarray(value)
+    except (ValueError, TypeError) as exc:  # ragged nested lists
+        raise ValueError(f"{name} must be {expected}, got a ragged or unconvertible "
+                         f"{type(value).__name__}: {exc}") from None
+    if arr.dtype.kind not in "fiu":
+        raise TypeError(f"{name} must be {expected} of real numbers (float32 or float64), got "
+                        f"dtype {arr.dtype}")
+    return arr
+
+
+def _points(name: str, value) -> np.ndarray:
+    """``(N, 2)``, ``(N, 1, 2)`` or ``(1, N, 2)`` real numbers -> ``(N, 2)`` float64."""
+    arr = _numeric_array(name, value, "an (N, 2) or (N, 1, 2) array")
+    if arr.ndim == 1 and arr.size == 0:
+        arr = arr.reshape(0, 2)
+    elif arr.ndim == 3 and arr.shape[1:] == (1, 2):
+        arr = arr[:, 0]
+    elif arr.ndim == 3 and arr.shape[0] == 1 and arr.shape[2] == 2:
+        arr = arr[0]
+    if arr.ndim != 2 or arr.shape[1] != 2:
+        raise ValueError(f"{name} must have shape (N, 2) or (N, 1, 2), got {arr.shape}")
+    arr = arr.astype(np.float64)
+    bad = ~np.isfinite(arr).all(axis=1)
+    if bad.any():
+        raise ValueError(f"{name} must be finite: {int(bad.sum())} of {len(arr)} points are NaN "
+                         f"or inf (first at index {int(np.flatnonzero(bad)[0])})")
+    return arr
+
+
+def _point_pair(points1, points2, n_min: int = 5) -> tuple[np.ndarray, np.ndarray]:
+    p1, p2 = _points("points1", points1), _points("points2", points2)
+    if len(p1) != len(p2):
+        raise ValueError(f"points1 and points2 must hold the same number of points, got "
+                         f"{len(p1)} and {len(p2)}")
+    if len(p1) < n_min:
+        raise ValueError(f"an essential matrix needs at least {n_min} correspondences, got "
+                         f"{len(p1)}")
+    return p1, p2
+
+
+def _camera(name: str, value) -> np.ndarray:
+    K = _numeric_array(name, value, "a (3, 3) camera matrix").astype(np.float64)
+    if K.shape != (3, 3):
+        raise ValueError(f"{name} must have shape (3, 3), got {K.shape}")
+    if not np.isfinite(K).all():
+        raise ValueError(f"{name} must be finite, got {K.tolist()}")
+    s = np.linalg.svd(K, compute_uv=False)
+    if s[-1] <= s[0] * 1e-12:
+        raise ValueError(f"{name} must be an invertible camera matrix, got a singular one "
+                         f"(singular values {s.tolist()}): {K.tolist()}")
+    if K[0, 0] == 0 or K[1, 1] == 0:
+        raise ValueError(f"{name} needs non-zero focal lengths fx = K[0, 0], fy = K[1, 1], got "
+                         f"{K[0, 0]} and {K[1, 1]}")
+    return K
+
+
+def _dist(name: str, value) -> np.ndarray | None:
+    if value is None:
+        return None
+    d = _numeric_array(name, value, "a vector of 4, 5, 8, 12 or 14 distortion coefficients")
+    d = d.astype(np.float64).reshape(-1)
+    if d.size not in _DIST_SIZES:
+        raise ValueError(f"{name} must hold 0, 4, 5, 8, 12 or 14 coefficients (OpenCV's "
+                         f"models), got {d.size}")
+    if not np.isfinite(d).all():
+        raise ValueError(f"{name} must be finite, got {d.tolist()}")
+    return d if d.any() else None
+
+
+def _positive(name: str, value, *, integer: bool = False, below_one: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise TypeError(f"{name} must be a real number, got {type(value).__name__} {value!r}")
+    v = float(value)
+    if not math.isfinite(v) or v <= 0 or (below_one and v >= 1):
+        rng = "in (0, 1)" if below_one else "positive and finite"
+        raise ValueError(f"{name} must be {rng}, got {value!r}")
+    if integer:
+        if v != int(v):
+            raise ValueError(f"{name} must be a whole number, got {value!r}")
+        return int(v)
+    return v
+
+
+def _normalise(points: np.ndarray, K: np.ndarray, dist: np.ndarray | None) -> np.ndarray:
+    """``(N, 2)`` pixels -> ``(N, 2)`` normalised (``K^-1``, lens distortion undone)."""
+    if dist is not None:
+        return cv2.undistortPoints(np.ascontiguousarray(points).reshape(-1, 1, 2), K,
+                                   dist).reshape(-1, 2).astype(np.float64)
+    h = np.concatenate([points, np.ones((len(points), 1))], axis=1)
+    return np.linalg.solve(K, h.T).T[:, :2]
+
+
+def _mean_focal(K1: np.ndarray, K2: np.ndarray) -> float:
+    return float(np.mean(np.abs([K1[0, 0], K1[1, 1], K2[0, 0], K2[1, 1]])))
+
+
+def _backend_name(value, what: str) -> str:
+    if isinstance(value, numbers.Integral) and not isinstance(value, bool):
+        if int(value) not in _METHODS:
+            names = {v: k for k, v in _METHODS.items()}
+            raise ValueError(f"{what} must be one of the OpenCV flags "
+                             f"{', '.join(f'cv2.{n} ({names[n]})' for n in names)}, got "
+                             f"{value!r}")
+        return _METHODS[int(value)]
+    if isinstance(value, str):
+        key = value.upper().replace("CV2.", "")
+        key = _ALIASES.get(key, key)
+        if key not in _BACKEND_NAMES:
+            raise ValueError(f"{what} must name a backend, one of {list(_BACKEND_NAMES)} (or "
+                             f"'magsac', 'prosac'), got {value!r}")
+        return key
+    raise TypeError(f"{what} must be an OpenCV flag (e.g. cv2.USAC_MAGSAC) or a backend name, "
+                    f"got {type(value).__name__} {value!r}")
+
+
+def _resolve_refine(method, refine):
+    """What refines the network's estimate: ``None``, a backend name or a backend object."""
+    if refine is None or refine is False:
+        if method is not _UNSET:
+            _backend_name(method, "method")  # still reject nonsense
+        return None
+    if hasattr(refine, "estimate"):
+        return refine
+    if isinstance(refine, str) and refine == "method":
+        return _backend_name(cv2.USAC_MAGSAC if method is _UNSET else method, "method")
+    name = _backend_name(refine, "refine")
+    if method is not _UNSET and _backend_name(method, "method") != name:
+        raise ValueError(f"method={method!r} ({_backend_name(method, 'method')}) and "
+                         f"refine={refine!r} ({name}) disagree; give one of them")
+    return name
+
+
+def intrinsics_from_image_size(width: int, height: int, fov_deg: float | None = None
+                               ) -> np.ndarray:
+    """An APPROXIMATE camera matrix for an image of unknown calibration.
+
+    The principal point is the image centre ``((w - 1) / 2, (h - 1) / 2)`` and the focal length
+    ``f = 1.2 * max(w, h)`` (COLMAP's prior, a horizontal field of view of about 45 degrees
+    on the long side), or ``f = max(w, h) / 2 / tan(fov_deg / 2)`` when ``fov_deg`` is given.
+    A wrong focal length biases the essential matrix and the pixel threshold: calibrate
+    (``cv2.calibrateCamera``) or read EXIF where you can.
+
+    Args:
+        width, height: image size in pixels.
+        fov_deg: field of view across ``max(width, height)`` in degrees, in ``(0, 180)``.
+    Returns:
+        ``(3, 3)`` float64 ``K``.
+    """
+    w = _positive("width", width)
+    h = _positive("height", height)
+    if fov_deg is None:
+        f = 1.2 * max(w, h)
+    else:
+        fov = _positive("fov_deg", fov_deg)
+        if fov >= 180:
+            raise ValueError(f"fov_deg must lie in (0, 180), got {fov_deg!r}")
+        f = max(w, h) / 2.0 / math.tan(math.radians(fov) / 2.0)
+    return np.array([[f, 0.0, (w - 1) / 2.0], [0.0, f, (h - 1) / 2.0], [0.0, 0.0, 1.0]])
+
+
+class _UsacParamsBackend:
+    """Refinement with a caller's ``cv2.UsacParams`` (OpenCV's fourth overload), on normalised
+    points: the threshold is replaced by the normalised one for each call."""
+
+    def __init__(self, params):
+        self.params = params
+        self.name = "USAC_PARAMS"
+
+    def estimate(self, x1, x2, threshold, *, prob=0.999, max_iters=1000, order=None):
+        t0 = time.perf_counter()
+        n = len(x1)
+        q = cv2.UsacParams()
+        for key in ("confidence", "final_polisher", "final_polisher_iterations", "isParallel",
+                    "loIterations", "loMethod", "loSampleSize", "maxIterations",
+                    "neighborsSearch", "randomGeneratorState", "sampler", "score"):
+            setattr(q, key, getattr(self.params, key))
+        q.threshold = float(threshold)
+        perm = None
+        if order is not None and q.sampler == cv2.SAMPLING_PROSAC:
+            perm = np.asarray(order, dtype=np.int64)
+            x1, x2 = x1[perm], x2[perm]
+        eye, zero = np.eye(3), np.zeros(5)
+        fail = EssentialEstimate(None, np.zeros(n, bool), self.name, False, None, 0.0)
+        try:
+            E, mask = cv2.findEssentialMat(np.ascontiguousarray(x1), np.ascontiguousarray(x2),
+                                           eye, eye, zero, zero, q)
+        except cv2.error as exc:
+            fail.error, fail.seconds = f"cv2.error: {str(exc).strip()}", time.perf_counter() - t0
+            return fail
+        if E is None or mask is None or E.shape[0] < 3 or not np.isfinite(E[:3]).all():
+            fail.error, fail.seconds = "no model found", time.perf_counter() - t0
+            return fail
+        inl = mask.reshape(-1).astype(bool)
+        if perm is not None:
+            back = np.empty_like(inl)
+            back[perm] = inl
+            inl = back
+        return EssentialEstimate(np.asarray(E[:3], np.float64), inl, self.name, True, None,
+                                 time.perf_counter() - t0)
+
+
+# ----------------------------------------------------------------------------------------------
+# BCLFilter
+# ----------------------------------------------------------------------------------------------
+
+
+class BCLFilter:
+    """BCLNet kept on one device, with the OpenCV-shaped calls for one pair and many.
+
+    Args:
+        model: an eval-mode ``BCLNet``; default: ``load_model(weights)``.
+        weights: weights file for the default model (default: ``$BCLFILTER_WEIGHTS`` or the
+            shipped file). An explicitly given file must load; a missing DEFAULT file makes
+            the filter fall back to USAC_MAGSAC with a ``BCLFilterWarning`` per call site.
+        device: where the network runs (default: the model's device, or CPU).
+        refine: default refinement: ``"method"`` (the backend ``method`` names, USAC_MAGSAC
+            unless told), ``None`` (network only), or a backend name.
+        candidates: which points the refinement sees (``bclfilter.pipeline``): ``"auto"``,
+            ``"verified"``, ``"kept"``, ``"all"``.
+        batch_size: most pairs per network forward in ``*_batch`` calls.
+
+    Attributes:
+        model: the ``BCLNet`` or ``None``; ``weights``: what was loaded (a path, or a note);
+        no_model_reason: why there is no model, else ``None``.
+    """
+
+    def __init__(self, model: BCLNet | None = None, *, weights: str | os.PathLike | None = None,
+                 device: str | torch.device | None = None, refine="method",
+                 candidates: str = "auto", batch_size: int = 16):
+        if candidates not in ("auto", "verified", "kept", "all"):
+            raise ValueError(f"candidates must be 'auto', 'verified', 'kept' or 'all', got "
+                             f"{candidates!r}")
+        _resolve_refine(_UNSET, refine)
+        self.refine = refine
+        self.candidates = candidates
+        self.batch_size = int(_positive("batch_size", batch_size, integer=True))
+        self.no_model_reason: str | None = None
+        if model is not None:
+            if not isinstance(model, BCLNet):
+                raise TypeError(f"model must be a bclfilter BCLNet, got {type(model).__name__}")
+            if model.training:
+                raise ValueError("model is in training mode (BatchNorm would use batch "
+                                 "statistics); call model.eval() first")
+            if device is not None:
+                model = model.to(device)
+            self.model, self.weights = model, "given model"
+        elif weights is not None:
+            self.model, self.weights = load_model(weights, device=device), str(weights)
+        else:
+            path = default_weights_path()
+            try:
+                self.model, self.weights = load_model(path, device=device), str(path)
+            except WeightsError as exc:
+                self.model, self.weights = None, None
+                self.no_model_reason = (f"no trained BCLNet weights ({exc}); USAC_MAGSAC on all "
+                                        f"points instead")
+        self.device = next(self.model.parameters()).device if self.model is not None else None
+
+    def __repr__(self) -> str:
+        where = f"on {self.device}" if self.model is not None else "WITHOUT a model (fallback)"
+        return f"BCLFilter({self.weights or 'no weights'} {where}, refine={self.refine!r})"
+
+    # -- core --------------------------------------------------------------------------------
+
+    def _run(self, prepared: list[dict], refine, prob: float, max_iters: int
+             ) -> list[PipelineResult]:
+        results = estimate_normalized_batch(
+            self.model, [(p["x1n"], p["x2n"]) for p in prepared],
+            [p["threshold_n"] for p in prepared], refine=refine, candidates=self.candidates,
+            prob=prob, max_iters=max_iters, batch_size=self.batch_size,
+            no_model_reason=self.no_model_reason)
+        if self.model is None:
+            warnings.warn(f"bclfilter: {self.no_model_reason}", BCLFilterWarning,
+                          stacklevel=_caller_level())
+        for r in results:
+            if r.E is None:
+                warnings.warn(f"bclfilter: no essential matrix found ({r.fallback})",
+                              BCLFilterWarning, stacklevel=_caller_level())
+        return results
+
+    def _info(self, r: PipelineResult, prep: dict) -> dict:
+        return {"probabilities": r.probabilities, "kept": r.kept, "candidates": r.candidates,
+                "num_inliers": r.num_inliers, "backend": r.backend, "fallback": r.fallback,
+                "timings": r.timings, "threshold_normalized": prep["threshold_n"],
+                "focal_mean": prep["focal"], "weights": self.weights}
+
+    @staticmethod
+    def _prepare(points1, points2, K1, K2, dist1, dist2, threshold, n_min: int = 5) -> dict:
+        p1, p2 = _point_pair(points1, points2, n_min)
+        K1 = _camera("cameraMatrix1" if K2 is not None else "cameraMatrix", K1)
+        K2 = _camera("cameraMatrix2", K2) if K2 is not None else K1
+        d1, d2 = _dist("distCoeffs1", dist1), _dist("distCoeffs2", dist2)
+        thr = _positive("threshold", threshold)
+        f = _mean_focal(K1, K2)
+        return {"x1n": _normalise(p1, K1, d1), "x2n": _normalise(p2, K2, d2),
+                "threshold_n": thr / f, "focal": f, "n": len(p1)}
+
+    @staticmethod
+    def _outputs(r: PipelineResult, n: int, mask_out=None):
+        mask = r.inliers.astype(np.uint8).reshape(n, 1)
+        if mask_out is not None:
+            mask_out[...] = mask.reshape(mask_out.shape)
+            mask = mask_out
+        return (None if r.E is None else r.E.copy()), mask
+
+    # -- one pair, many pairs ------------------------------------------------------------------
+
+    def find_essential(self, points1, points2, K1, K2=None, *, distCoeffs1=None,
+                       distCoeffs2=None, method=_UNSET, threshold: float = 1.0,
+                       prob: float = 0.999, maxIters: int = 1000, refine=_UNSET,
+                       return_info: bool = False):
+        """``cv2.findEssentialMat`` for one pair with this filter's model.
+
+        Args:
+            points1, points2: ``(N, 2)`` or ``(N, 1, 2)`` pixel coordinates, ``N >= 5``.
+            K1: ``(3, 3)`` camera matrix of image 1 (and of image 2 if ``K2`` is ``None``).
+            K2: ``(3, 3)`` camera matrix of image 2.
+            distCoeffs1, distCoeffs2: OpenCV distortion coefficients, undone before the
+                network (``cv2.undistortPoints``).
+            method, refine: the refinement (module docstring); ``refine`` defaults to the
+                filter's.
+            threshold: pixels. prob, maxIters: for the robust estimator.
+            return_info: also return the info dict.
+        Returns:
+            ``(E (3, 3) float64, mask (N, 1) uint8)``, plus ``info`` if ``return_info``.
+        """
+        return self.find_essential_batch([(points1, points2, K1, K2)], distCoeffs1=distCoeffs1,
+                                         distCoeffs2=distCoeffs2, method=method,
+                                         threshold=threshold, prob=prob, maxIters=maxIters,
+                                         refine=refine, return_info=return_info)[0]
+
+    __call__ = find_essential
+
+    def find_essential_batch(self, pairs: Sequence[tuple], *, distCoeffs1=None,
+                             distCoeffs2=None, method=_UNSET, threshold: float = 1.0,
+                             prob: float = 0.999, maxIters: int = 1000, refine=_UNSET,
+                             return_info: bool = False, _mask=None, _params=None) -> list:
+        """``find_essential`` for many pairs; the network runs once per group of equal ``N``.
+
+        Args:
+            pairs: ``[(points1, points2, K1), ...]`` or ``[(points1, points2, K1, K2), ...]``.
+            the rest: as ``find_essential``, the same for every pair.
+        Returns:
+            One ``(E, mask)`` (or ``(E, mask, info)``) per pair, equal to the per-pair call's.
+        """
+        if _params is not None:
+            chosen = _params
+        else:
+            chosen = _resolve_refine(method, self.refine if refine is _UNSET else refine)
+        prob = _positive("prob", prob, below_one=True)
+        max_iters = _positive("maxIters", maxIters, integer=True)
+        prepared = []
+        for i, pair in enumerate(pairs):
+            if not isinstance(pair, (tuple, list)) or len(pair) not in (3, 4):
+                raise TypeError(f"pairs[{i}] must be (points1, points2, K1) or (points1, "
+                                f"points2, K1, K2), got {type(pair).__name__} of length "
+                                f"{len(pair) if hasattr(pair, '__len__') else '?'}")
+            p1, p2, K1, *rest = pair
+            K2 = rest[0] if rest else None
+            prepared.append(self._prepare(p1, p2, K1, K2, distCoeffs1, distCoeffs2, threshold))
+        if _mask is not None:
+            n = prepared[0]["n"]
+            if not isinstance(_mask, np.ndarray):
+                raise TypeError(f"mask must be a numpy array to write into, got "
+                                f"{type(_mask).__name__}")
+            if _mask.size != n:
+                raise ValueError(f"mask must have N = {n} elements, got shape {_mask.shape}")
+        results = self._run(prepared, chosen, prob, max_iters)
+        out = []
+        for r, prep in zip(results, prepared):
+            E, mask = self._outputs(r, prep["n"], _mask)
+            out.append((E, mask, self._info(r, prep)) if return_info else (E, mask))
+        return out
+
+    def filter_matches(self, kp1, kp2, matches, K1, K2=None, *, threshold: float = 1.0,
+                       refine=_UNSET, return_info: bool = False):
+        """Keep the matches consistent with the essential matrix BCLNet (+ refinement) finds.
+
+        Args:
+            kp1, kp2: keypoints of image 1 / 2: ``list[cv2.KeyPoint]`` or ``(K_i, 2)`` pixel
+                arrays.
+            matches: ``list[cv2.DMatch]`` (``queryIdx`` into ``kp1``, ``trainIdx`` into
+                ``kp2``, as ``matcher.match(des1, des2)`` gives), a k-NN list of lists
+                (``knnMatch``; the first match of each list is used, empty lists are dropped),
+                or an ``(M, 2)`` integer array of ``[idx1, idx2]`` rows.
+            K1, K2: ``(3, 3)`` camera matrices (``K2`` defaults to ``K1``).
+            threshold: pixels. refine: as in ``find_essential``.
+        Returns:
+            The kept matches in the type given (a list of the same objects, or an ``(M', 2)``
+            array of the same dtype), plus ``info`` (with ``E``, ``mask (M,)`` bool over the
+            input matches and everything ``find_essential`` reports) if ``return_info``.
+            Fewer than 5 usable matches give an empty result and ``info["fallback"]`` says so.
+        """
+        return self.filter_matches_batch([(kp1, kp2, matches, K1, K2)], threshold=threshold,
+                                         refine=refine, return_info=return_info)[0]
+
+    def filter_matches_batch(self, items: Sequence[tuple], *, threshold: float = 1.0,
+                             refine=_UNSET, return_info: bool = False) -> list:
+        """``filter_matches`` for many pairs: ``items = [(kp1, kp2, matches, K1, K2), ...]``
+        (``K2`` may be ``None`` or left out); one result per item, equal to the per-pair one."""
+        chosen = _resolve_refine(_UNSET, self.refine if refine is _UNSET else refine)
+        parsed, prepared, slots = [], [], []
+        for i, item in enumerate(items):
+            if not isinstance(item, (tuple, list)) or len(item) not in (4, 5):
+                raise TypeError(f"items[{i}] must be (kp1, kp2, matches, K1[, K2])")
+            kp1, kp2, matches, K1, *rest = item
+            K2 = rest[0] if rest else None
+            pts1, pts2 = _keypoints("kp1", kp1), _keypoints("kp2", kp2)
+            pairs, rebuild = _matches(matches, len(pts1), len(pts2))
+            parsed.append((pairs, rebuild))
+            # checks the cameras and threshold even when there are too few matches
+            prep = self._prepare(pts1[pairs[:, 0]], pts2[pairs[:, 1]], K1, K2, None, None,
+                                 threshold, n_min=0)
+            if len(pairs) >= 5:
+                slots.append(len(prepared))
+                prepared.append(prep)
+            else:
+                slots.append(None)
+        results = self._run(prepared, chosen, 0.999, 1000) if prepared else []
+        out = []
+        for (pairs, rebuild), slot in zip(parsed, slots):
+            if slot is None:
+                keep = np.zeros(len(pairs), bool)
+                info = {"E": None, "mask": keep, "num_inliers": 0, "backend": None,
+                        "fallback": f"fewer than 5 matches ({len(pairs)}): nothing to verify, "
+                                    f"nothing kept", "probabilities": np.zeros(len(pairs)),
+                        "kept": np.zeros(0, np.int64), "candidates": np.zeros(0, np.int64),
+                        "timings": {}, "weights": self.weights}
+            else:
+                r = results[slot]
+                keep = r.inliers
+                info = {"E": r.E, "mask": keep, **self._info(r, prepared[slot])}
+            kept = rebuild(keep)
+            out.append((kept, info) if return_info else kept)
+        return out
+
+
+def _keypoints(name: str, kp) -> np.ndarray:
+    """``list[cv2.KeyPoint]`` or ``(K, 2)`` / ``(K, 1, 2)`` array -> ``(K, 2)`` float64."""
+    if isinstance(kp, (list, tuple)) and kp and isinstance(kp[0], cv2.KeyPoint):
+        bad = [i for i, k in enumerate(kp) if not isinstance(k, cv2.KeyPoint)]
+        if bad:
+            raise TypeError(f"{name} mixes cv2.KeyPoint with {type(kp[bad[0]]).__name__} "
+                            f"(index {bad[0]})")
+        return _points(name, [k.pt for k in kp])
+    return _points(name, kp)
+
+
+def _matches(matches, n1: int, n2: int):
+    """Index pairs ``(M, 2)`` of the matches and a function rebuilding the input type from a
+    keep mask ``(M,)``."""
+    if isinstance(matches, np.ndarray) or isinstance(matches, torch.Tensor):
+        arr = matches.detach().cpu().numpy() if isinstance(matches, torch.Tensor) else matches
+        if arr.dtype.kind not in "iu":
+            raise TypeError(f"match index arrays must be integers, got dtype {arr.dtype}")
+        if arr.ndim != 2 or arr.shape[1] != 2:
+            if arr.size == 0:
+                arr = arr.reshape(0, 2)
+            else:
+                raise ValueError(f"match index arrays must have shape (M, 2), got {arr.shape}")
+        pairs = arr.astype(np.int64)
+
+        def rebuild(keep):
+            return arr[keep]
+    elif isinstance(matches, (list, tuple)):
+        items = list(matches)
+        firsts, used = [], []
+        for i, m in enumerate(items):
+            if isinstance(m, cv2.DMatch):
+                firsts.append(m)
+                used.append(i)
+            elif isinstance(m, (list, tuple)):
+                if len(m) == 0:
+                    continue
+                if not isinstance(m[0], cv2.DMatch):
+                    raise TypeError(f"matches[{i}] must be a list of cv2.DMatch (knnMatch), got "
+                                    f"a list of {type(m[0]).__name__}")
+                firsts.append(m[0])
+                used.append(i)
+            else:
+                raise TypeError(f"matches must be a list of cv2.DMatch, a knnMatch list of "
+                                f"lists, or an (M, 2) int array; matches[{i}] is "
+                                f"{type(m).__name__}")
+        pairs = np.array([[m.queryIdx, m.trainIdx] for m in firsts], np.int64).reshape(-1, 2)
+        used_idx = np.asarray(used, dtype=np.int64)
+
+        def rebuild(keep):
+            return [items[i] for i in used_idx[keep]]
+    else:
+        raise TypeError(f"matches must be a list of cv2.DMatch, a knnMatch list of lists, or an "
+                        f"(M, 2) int array, got {type(matches).__name__}")
+    for col, (n, name) in enumerate(((n1, "kp1 (queryIdx)"), (n2, "kp2 (trainIdx)"))):
+        bad = (pairs[:, col] < 0) | (pairs[:, col] >= n)
+        if bad.any():
+            j = int(np.flatnonzero(bad)[0])
+            raise ValueError(f"match {j} indexes {name} at {int(pairs[j, col])}, outside "
+                             f"[0, {n}) ({int(bad.sum())} such matches)")
+    return pairs, rebuild
+
+
+# ----------------------------------------------------------------------------------------------
+# module-level functions
+# ----------------------------------------------------------------------------------------------
+
+_DEFAULT_FILTERS: dict[tuple, BCLFilter] = {}
+
+
+def _filter_for(model, device) -> BCLFilter:
+    if model is not None:
+        return BCLFilter(model, device=device)
+    path = default_weights_path()
+    key = (str(device), str(path), path.is_file() and path.stat().st_mtime)
+    if key not in _DEFAULT_FILTERS:
+        _DEFAULT_FILTERS.clear()
+        _DEFAULT_FILTERS[key] = BCLFilter(device=device)
+    return _DEFAULT_FILTERS[key]
+
+
+def _ov_camera(points1, points2, cameraMatrix=None, method=_UNSET, prob=0.999, threshold=1.0,
+               maxIters=1000, mask=None, *, cameraMatrix2=None):
+    """(points1, points2, cameraMatrix[, method[, prob[, threshold[, maxIters[, mask]]]]])"""
+
+
+def _ov_focal(points1, points2, focal=1.0, pp=(0.0, 0.0), method=_UNSET, prob=0.999,
+              threshold=1.0, maxIters=1000, mask=None):
+    """(points1, points2[, focal[, pp[, method[, prob[, threshold[, maxIters[, mask]]]]]]])"""
+
+
+def _ov_dist(points1, points2, cameraMatrix1, distCoeffs1, cameraMatrix2, distCoeffs2,
+             method=_UNSET, prob=0.999, threshold=1.0, mask=None, *, maxIters=1000):
+    """(points1, points2, cameraMatrix1, distCoeffs1, cameraMatrix2, distCoeffs2[, method[,
+    prob[, threshold[, mask]]]])"""
+
+
+def _ov_usac(points1, points2, cameraMatrix1, cameraMatrix2, dist_coeff1, dist_coeff2, params,
+             mask=None):
+    """(points1, points2, cameraMatrix1, cameraMatrix2, dist_coeff1, dist_coeff2, params[,
+    mask])"""
+
+
+def _is_scalar(v) -> bool:
+    return isinstance(v, numbers.Real) and not isinstance(v, bool) and np.ndim(v) == 0
+
+
+def _pick_overload(args: tuple, kwargs: dict):
+    if ({"params", "dist_coeff1", "dist_coeff2"} & set(kwargs)
+            or any(isinstance(a, cv2.UsacParams) for a in args)):
+        return _ov_usac
+    if {"focal", "pp"} & set(kwargs) or (args and _is_scalar(args[0])):
+        return _ov_focal
+    if ({"cameraMatrix1", "distCoeffs1", "distCoeffs2"} & set(kwargs)
+            or (len(args) >= 2 and not isinstance(args[1], (numbers.Integral, str)))):
+        return _ov_dist
+    return _ov_camera
+
+
+def find_essential_bcl(points1, points2, *args, refine="method", model: BCLNet | None = None,
+                       device: str | torch.device | None = None, return_info: bool = False,
+                       **kwargs):
+    """``cv2.findEssentialMat`` with BCLNet in front: the same calls, the same return types.
+
+    All four OpenCV overloads, positionally or by keyword (OpenCV's parameter names):
+
+    1. ``(points1, points2, cameraMatrix[, method[, prob[, threshold[, maxIters[, mask]]]]])``,
+       plus the keyword ``cameraMatrix2=`` for a second camera;
+    2. ``(points1, points2[, focal[, pp[, method[, prob[, threshold[, maxIters[, mask]]]]]]])``:
+       ``K = [[focal, 0, pp_x], [0, focal, pp_y], [0, 0, 1]]`` for both images (overload 1
+       without a camera matrix means this with ``focal=1, pp=(0, 0)``: already normalised
+       points);
+    3. ``(points1, points2, cameraMatrix1, distCoeffs1, cameraMatrix2, distCoeffs2[, method[,
+       prob[, threshold[, mask]]]])``: the lens distortion is undone
+       (``cv2.undistortPoints``) before the network; ``maxIters=`` by keyword;
+    4. ``(points1, points2, cameraMatrix1, cameraMatrix2, dist_coeff1, dist_coeff2, params[,
+       mask])`` with a ``cv2.UsacParams``: ``params.threshold`` (pixels), ``confidence`` and
+       ``maxIterations`` are used, and the refinement is OpenCV's USAC with these params.
+
+    Args:
+        points1, points2: ``(N, 2)``, ``(N, 1, 2)`` or ``(1, N, 2)`` pixel coordinates, float32
+            or float64 (arrays, lists, CPU tensors), ``N >= 5``.
+        method: the refinement estimator (``cv2.USAC_MAGSAC`` default, ``cv2.RANSAC``,
+            ``cv2.LMEDS``, ``cv2.USAC_*``; ``cv2.USAC_PROSAC`` orders by BCLNet's
+            probabilities).
+        prob, threshold, maxIters: as in OpenCV; ``threshold`` in pixels.
+        mask: optional output array of ``N`` elements, filled in place (as OpenCV does).
+        refine: ``"method"`` (default: the estimator ``method`` names), ``None`` for the
+            paper's network-only estimate, or a backend name (``"magsac"``, ``"prosac"``,
+            ``"ransac"``, ``"poselib"``, ...).
+        model: an eval-mode ``BCLNet``; default the shipped / ``$BCLFILTER_WEIGHTS`` weights,
+            or USAC_MAGSAC with a warning when there are none.
+        device: where the network runs.
+        return_info: also return a dict: ``probabilities (N,)``, ``kept (M,)``,
+            ``candidates``, ``num_inliers``, ``backend``, ``fallback`` (reason or ``None``),
+            ``timings`` (ms), ``threshold_normalized``, ``focal_mean``, ``weights``,
+            ``overload``.
+
+    Returns:
+        ``(E, mask)``: ``E`` ``(3, 3)`` float64 (``None`` if no model was found), ``mask``
+        ``(N, 1)`` uint8 of 0/1; ``(E, mask, info)`` with ``return_info``.
+
+    Raises:
+        ValueError: wrong shapes or sizes, ``N < 5``, NaN/inf, a singular camera matrix,
+            an unknown method, conflicting ``method``/``refine``.
+        TypeError: non-numeric input, an argument list no overload accepts.
+    """
+    overload = _pick_overload(args, kwargs)
+    try:
+        bound = inspect.signature(overload).bind(points1, points2, *args, **kwargs)
+    except TypeError as exc:
+        raise TypeError(f"find_essential_bcl{overload.__doc__.strip()}: {exc}") from None
+    bound.apply_defaults()
+    a = bound.arguments
+    filt = _filter_for(model, device)
+    common = dict(threshold=a.get("threshold", 1.0), prob=a.get("prob", 0.999),
+                  maxIters=a.get("maxIters", 1000), return_info=True, _mask=a.get("mask"))
+    if overload is _ov_usac:
+        params = a["params"]
+        if not isinstance(params, cv2.UsacParams):
+            raise TypeError(f"params must be a cv2.UsacParams, got {type(params).__name__}")
+        chosen = (_UsacParamsBackend(params) if isinstance(refine, str) and refine == "method"
+                  else _resolve_refine(_UNSET, refine))
+        common.update(threshold=params.threshold, prob=params.confidence,
+                      maxIters=params.maxIterations)
+        pair = (points1, points2, a["cameraMatrix1"], a["cameraMatrix2"])
+        res = filt.find_essential_batch([pair], distCoeffs1=a["dist_coeff1"],
+                                        distCoeffs2=a["dist_coeff2"], _params=chosen,
+                                        **common)[0]
+        name = "usac_params"
+    else:
+        method = a.get("method", _UNSET)
+        if overload is _ov_focal:
+            focal = _positive("focal", a["focal"])
+            pp = _numeric_array("pp", a["pp"], "a principal point (x, y)").astype(float)
+            if pp.shape != (2,) or not np.isfinite(pp).all():
+                raise ValueError(f"pp must be a finite (x, y) pair, got {a['pp']!r}")
+            K1 = np.array([[focal, 0, pp[0]], [0, focal, pp[1]], [0, 0, 1.0]])
+            pair, d1, d2, name = (points1, points2, K1, None), None, None, "focal_pp"
+        elif overload is _ov_dist:
+            pair = (points1, points2, a["cameraMatrix1"], a["cameraMatrix2"])
+            d1, d2, name = a["distCoeffs1"], a["distCoeffs2"], "distortion"
+        else:
+            K1 = a["cameraMatrix"]
+            if K1 is None:
+                K1 = np.eye(3)
+                if a["cameraMatrix2"] is not None:
+                    raise ValueError("cameraMatrix2 needs cameraMatrix (the first camera) too")
+            pair, d1, d2, name = (points1, points2, K1, a["cameraMatrix2"]), None, None, "camera"
+        res = filt.find_essential_batch([pair], distCoeffs1=d1, distCoeffs2=d2, method=method,
+                                        refine=refine, **common)[0]
+    E, mask, info = res
+    info["overload"] = name
+    return (E, mask, info) if return_info else (E, mask)
+
+
+def filter_matches(kp1, kp2, matches, K1, K2=None, *, threshold: float = 1.0, refine="method",
+                   model: BCLNet | None = None, device: str | torch.device | None = None,
+                   return_info: bool = False):
+    """Keep the matches consistent with the two-view geometry BCLNet finds.
+
+    Args:
+        kp1, kp2: ``list[cv2.KeyPoint]`` or ``(K_i, 2)`` pixel arrays.
+        matches: ``list[cv2.DMatch]``, a ``knnMatch`` list of lists (first of each used), or an
+            ``(M, 2)`` int array of ``[idx1, idx2]``.
+        K1, K2: ``(3, 3)`` camera matrices (``K2`` defaults to ``K1``).
+        threshold: pixels. refine: as in ``find_essential_bcl`` (default USAC_MAGSAC).
+        model, device: as in ``find_essential_bcl``.
+        return_info: also return the info dict (``E``, ``mask (M,)`` over the input matches,
+            ``fallback``, ...).
+    Returns:
+        The kept matches, in the type given; ``(kept, info)`` with ``return_info``. Fewer than
+        5 matches give an empty result (``info["fallback"]`` says so).
+    Raises:
+        ValueError: indices out of range, bad shapes, NaN/inf, singular cameras.
+        TypeError: unsupported keypoint / match types.
+    """
+    return _filter_for(model, device).filter_matches(kp1, kp2, matches, K1, K2,
+                                                      threshold=threshold, refine=refine,
+                                                      return_info=return_info)
