@@ -467,7 +467,8 @@ class BCLFilter:
         return out
 
     def filter_matches(self, kp1, kp2, matches, K1, K2=None, *, threshold: float = 1.0,
-                       refine=_UNSET, return_info: bool = False):
+                       prob: float = 0.999, maxIters: int = 1000, refine=_UNSET,
+                       return_info: bool = False):
         """Keep the matches consistent with the essential matrix BCLNet (+ refinement) finds.
 
         Args:
@@ -478,7 +479,7 @@ class BCLFilter:
                 (``knnMatch``; the first match of each list is used, empty lists are dropped),
                 or an ``(M, 2)`` integer array of ``[idx1, idx2]`` rows.
             K1, K2: ``(3, 3)`` camera matrices (``K2`` defaults to ``K1``).
-            threshold: pixels. refine: as in ``find_essential``.
+            threshold: pixels. prob, maxIters, refine: as in ``find_essential``.
         Returns:
             The kept matches in the type given (a list of the same objects, or an ``(M', 2)``
             array of the same dtype), plus ``info`` (with ``E``, ``mask (M,)`` bool over the
@@ -486,13 +487,17 @@ class BCLFilter:
             Fewer than 5 usable matches give an empty result and ``info["fallback"]`` says so.
         """
         return self.filter_matches_batch([(kp1, kp2, matches, K1, K2)], threshold=threshold,
-                                         refine=refine, return_info=return_info)[0]
+                                         prob=prob, maxIters=maxIters, refine=refine,
+                                         return_info=return_info)[0]
 
     def filter_matches_batch(self, items: Sequence[tuple], *, threshold: float = 1.0,
-                             refine=_UNSET, return_info: bool = False) -> list:
+                             prob: float = 0.999, maxIters: int = 1000, refine=_UNSET,
+                             return_info: bool = False) -> list:
         """``filter_matches`` for many pairs: ``items = [(kp1, kp2, matches, K1, K2), ...]``
         (``K2`` may be ``None`` or left out); one result per item, equal to the per-pair one."""
         chosen = _resolve_refine(_UNSET, self.refine if refine is _UNSET else refine)
+        prob = _positive("prob", prob, below_one=True)
+        max_iters = _positive("maxIters", maxIters, integer=True)
         parsed, prepared, slots = [], [], []
         for i, item in enumerate(items):
             if not isinstance(item, (tuple, list)) or len(item) not in (4, 5):
@@ -510,7 +515,7 @@ class BCLFilter:
                 prepared.append(prep)
             else:
                 slots.append(None)
-        results = self._run(prepared, chosen, 0.999, 1000) if prepared else []
+        results = self._run(prepared, chosen, prob, max_iters) if prepared else []
         out = []
         for (pairs, rebuild), slot in zip(parsed, slots):
             if slot is None:
@@ -745,7 +750,8 @@ def find_essential_bcl(points1, points2, *args, refine="method", model: BCLNet |
     return (E, mask, info) if return_info else (E, mask)
 
 
-def filter_matches(kp1, kp2, matches, K1, K2=None, *, threshold: float = 1.0, refine="method",
+def filter_matches(kp1, kp2, matches, K1, K2=None, *, threshold: float = 1.0,
+                   prob: float = 0.999, maxIters: int = 1000, refine="method",
                    model: BCLNet | None = None, device: str | torch.device | None = None,
                    return_info: bool = False):
     """Keep the matches consistent with the two-view geometry BCLNet finds.
@@ -755,7 +761,8 @@ def filter_matches(kp1, kp2, matches, K1, K2=None, *, threshold: float = 1.0, re
         matches: ``list[cv2.DMatch]``, a ``knnMatch`` list of lists (first of each used), or an
             ``(M, 2)`` int array of ``[idx1, idx2]``.
         K1, K2: ``(3, 3)`` camera matrices (``K2`` defaults to ``K1``).
-        threshold: pixels. refine: as in ``find_essential_bcl`` (default USAC_MAGSAC).
+        threshold: pixels. prob, maxIters: for the robust estimator.
+        refine: as in ``find_essential_bcl`` (default USAC_MAGSAC).
         model, device: as in ``find_essential_bcl``.
         return_info: also return the info dict (``E``, ``mask (M,)`` over the input matches,
             ``fallback``, ...).
@@ -767,5 +774,6 @@ def filter_matches(kp1, kp2, matches, K1, K2=None, *, threshold: float = 1.0, re
         TypeError: unsupported keypoint / match types.
     """
     return _filter_for(model, device).filter_matches(kp1, kp2, matches, K1, K2,
-                                                      threshold=threshold, refine=refine,
+                                                      threshold=threshold, prob=prob,
+                                                      maxIters=maxIters, refine=refine,
                                                       return_info=return_info)

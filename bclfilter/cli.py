@@ -1,85 +1,406 @@
 """The ``bclfilter`` command line.
 
-    bclfilter demo        run BCLNet on a generated two-view pair with exact ground truth and
-                          compare it with OpenCV's USAC_MAGSAC
+    bclfilter demo                 BCLNet (+ refinement) vs cv2 USAC_MAGSAC on the bundled leuven
+                                   pair (SIFT, nearest-neighbour matches); writes demo.png
+    bclfilter match IMG1 IMG2      filter the matches of two images; JSON to stdout or --json
+    bclfilter bench ...            the benchmark (bclfilter.bench)
+
+Messages for people go to stderr, so ``bclfilter match ... > out.json`` stays clean JSON.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
+ASSETS = Path(__file__).parent / "assets" / "leuven"
+_REFINE_CHOICES = ("magsac", "prosac", "ransac", "lmeds", "poselib", "none")
+
+
+def _say(*parts) -> None:
+    sys.stdout.flush()  # keep the order of stdout and stderr lines in a terminal
+    print(*parts, file=sys.stderr, flush=True)
+
+
+def _banner(text: str) -> None:
+    line = "!" * min(96, max(40, len(text) + 8))
+    _say(f"\n{line}\n!!! {text}\n{line}\n")
+
+
+# ----------------------------------------------------------------------------------------------
+# shared pieces
+# ----------------------------------------------------------------------------------------------
+
+
+def _make_filter(args):
+    """A BCLFilter per --weights / --random-weights, and a label for tables."""
+    import torch
+
+    from .api import BCLFilter
+    from .model import BCLNet, BCLNetConfig
+
+    refine = None if args.refine == "none" else args.refine
+    if args.random_weights:
+        torch.manual_seed(args.seed)
+        model = BCLNet(BCLNetConfig()).eval()
+        filt = BCLFilter(model, device=args.device, refine=refine)
+        _banner("RANDOM WEIGHTS (--random-weights): the network is untrained; its output is "
+                "NOT a meaningful filter")
+        return filt, "BCLNet[RANDOM WEIGHTS]"
+    if args.weights:
+        filt = BCLFilter(weights=args.weights, device=args.device, refine=refine)
+    else:
+        filt = BCLFilter(device=args.device, refine=refine)
+    if filt.model is None:
+        _banner(f"NO TRAINED WEIGHTS: {filt.no_model_reason}. The 'BCLNet' rows below are "
+                f"the USAC_MAGSAC fallback, not the network. Pass --weights FILE, set "
+                f"$BCLFILTER_WEIGHTS, or --random-weights to run the untrained network.")
+        return filt, "bclfilter[FALLBACK, no weights]"
+    return filt, "BCLNet"
+
+
+def _label(base: str, refine) -> str:
+    return base if base.startswith("bclfilter[") else f"{base}+{refine}" if refine else base
+
+
+def _sift_matches(img1, img2, features: str, n_features: int):
+    """Keypoints ``(K_i, 2)`` and nearest-neighbour matches ``(M, 2)`` (the paper's protocol:
+    every keypoint of image 1 with its nearest neighbour in image 2, no ratio test)."""
+    import cv2
+
+    g1 = cv2.cvtColor(img1, cv2.COLOR_BGR2GRAY) if img1.ndim == 3 else img1
+    g2 = cv2.cvtColor(img2, cv2.COLOR_BGR2GRAY) if img2.ndim == 3 else img2
+    if features == "sift":
+        det, norm = cv2.SIFT_create(nfeatures=n_features, contrastThreshold=1e-5), cv2.NORM_L2
+    elif features == "orb":
+        det, norm = cv2.ORB_create(nfeatures=n_features), cv2.NORM_HAMMING
+    else:  # argparse restricts the choices
+        raise ValueError(f"unknown features {features!r}")
+    k1, d1 = det.detectAndCompute(g1, None)
+    k2, d2 = det.detectAndCompute(g2, None)
+    if d1 is None or d2 is None or len(k1) == 0 or len(k2) == 0:
+        return (np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 2), np.int64))
+    return _np_matches(np.array([k.pt for k in k1]), np.array([k.pt for k in k2]), d1, d2, norm)
+
+
+def _np_matches(kp1, kp2, d1, d2, norm=None):
+    import cv2
+
+    if norm is None:
+        norm = cv2.NORM_HAMMING if np.asarray(d1).dtype == np.uint8 else cv2.NORM_L2
+    if norm == cv2.NORM_L2:
+        d1, d2 = np.asarray(d1, np.float32), np.asarray(d2, np.float32)
+    matches = cv2.BFMatcher(norm).match(d1, d2)
+    idx = np.array([[m.queryIdx, m.trainIdx] for m in matches], np.int64).reshape(-1, 2)
+    return kp1, kp2, idx
+
+
+def _read_image(path):
+    import cv2
+
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if img is None:
+        raise SystemExit(f"bclfilter: could not read an image from {path}")
+    return img
+
+
+def _sampson_px(E, p1, p2, K1, K2):
+    """Sampson distances in pixels (``sqrt`` of the normalised squared distance times f)."""
+    import torch
+
+    from .api import _mean_focal, _normalise
+    from .geometry import sampson_distance
+
+    x = np.concatenate([_normalise(p1, K1, None), _normalise(p2, K2, None)], axis=1)
+    d = sampson_distance(torch.from_numpy(x)[None], torch.from_numpy(np.asarray(E, float))[None])
+    return np.sqrt(d[0].numpy()) * _mean_focal(K1, K2)
+
+
+def _pose(E, p1, p2, K, mask):
+    import cv2
+
+    if E is None or int(mask.sum()) < 5:
+        return None, None
+    _, R, t, _ = cv2.recoverPose(E, p1, p2, cameraMatrix=K, mask=mask.copy())
+    return R, t.reshape(3)
+
+
+# ----------------------------------------------------------------------------------------------
+# demo
+# ----------------------------------------------------------------------------------------------
+
 
 def _demo(args: argparse.Namespace) -> int:
+    import warnings
+
     import cv2
     import torch
 
-    from .data.synthetic import SyntheticConfig, generate_pairs
-    from .evaluation import network_only_pose
-    from .geometry import pose_error_deg, recover_pose
-    from .metrics import classification_prf
-    from .model import BCLNet, BCLNetConfig
+    from .api import BCLFilterWarning
+    from .geometry import rotation_error_deg, translation_error_deg
 
     torch.set_num_threads(args.threads)
-    pair = generate_pairs(args.seed, 1, SyntheticConfig.from_dict(
-        {"n_points": args.n, "inlier_ratio": args.inlier_ratio}))[0]
-    gt = pair.ys < 1e-4
-    print(f"pair: seed {args.seed}, N = {len(pair.xs)}, ground-truth inliers "
-          f"{gt.sum()} ({gt.mean():.0%})")
+    img1 = _read_image(ASSETS / "leuvenA.jpg")
+    img2 = _read_image(ASSETS / "leuvenB.jpg")
+    K = np.loadtxt(ASSETS / "K.txt").reshape(3, 3)
+    kp1, kp2, idx = _sift_matches(img1, img2, "sift", args.n_features)
+    p1, p2 = kp1[idx[:, 0]], kp2[idx[:, 1]]
+    print(f"leuven pair (OpenCV sample data), {img1.shape[1]}x{img1.shape[0]} px; SIFT "
+          f"{len(kp1)} / {len(kp2)} keypoints, {len(idx)} nearest-neighbour matches; "
+          f"threshold {args.threshold} px, {args.max_iters} robust iterations")
 
-    torch.manual_seed(0)
-    model = BCLNet(BCLNetConfig()).eval()
-    print("weights: RANDOM (no trained weights are shipped yet) - the network's output "
-          "below is not meaningful as a filter")
-    t = time.perf_counter()
-    with torch.no_grad():
-        out = model(torch.as_tensor(pair.xs, dtype=torch.float32)[None])
-    ms_net = (time.perf_counter() - t) * 1e3
-    res = out.residuals[0].double().numpy()
-    R, tr = network_only_pose(out.E_hat[0].double().numpy(), pair.xs.astype(np.float64), res)
-    net_err = pose_error_deg(R, tr, pair.R, pair.t)
-    p, r, f = classification_prf(res < 1e-4, gt)
+    filt, base = _make_filter(args)
+    label = _label(base, None if args.refine == "none" else args.refine)
+    t0 = time.perf_counter()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", BCLFilterWarning)  # the banner said it loudly
+        E_b, m_b, info = filt.find_essential(p1, p2, K, threshold=args.threshold,
+                                             maxIters=args.max_iters, return_info=True)
+    ms_b = (time.perf_counter() - t0) * 1e3
+    t0 = time.perf_counter()
+    E_c, m_c = cv2.findEssentialMat(p1, p2, K, cv2.USAC_MAGSAC, 0.999, args.threshold,
+                                    args.max_iters)
+    ms_c = (time.perf_counter() - t0) * 1e3
+    E_c = None if E_c is None or E_c.shape[0] < 3 else E_c[:3]
+    m_c = np.zeros((len(p1), 1), np.uint8) if m_c is None else m_c
 
-    t = time.perf_counter()
-    x1, x2 = pair.xs[:, :2].astype(np.float64), pair.xs[:, 2:].astype(np.float64)
-    E, mask = cv2.findEssentialMat(x1, x2, np.eye(3), method=cv2.USAC_MAGSAC, prob=0.999,
-                                   threshold=1e-3)
-    ms_cv = (time.perf_counter() - t) * 1e3
-    if E is None or E.shape != (3, 3):
-        cv_err, cv_prf = (180.0, 90.0), (0.0, 0.0, 0.0)
-    else:
-        Rm, tm, _, _ = recover_pose(E, x1, x2, mask.ravel() > 0)
-        cv_err = pose_error_deg(Rm, tm, pair.R, pair.t)
-        cv_prf = classification_prf(mask.ravel() > 0, gt)
-
+    rows = []
+    poses = {}
+    for name, E, m, ms in ((label, E_b, m_b, ms_b), ("cv2 USAC_MAGSAC", E_c, m_c, ms_c)):
+        sel = m.reshape(-1) > 0
+        med = float(np.median(_sampson_px(E, p1, p2, K, K)[sel])) if E is not None and \
+            sel.any() else float("nan")
+        poses[name] = _pose(E, p1, p2, K, m)
+        rows.append((name, int(sel.sum()), ms, med))
+    a, b = m_b.reshape(-1) > 0, m_c.reshape(-1) > 0
+    jacc = (a & b).sum() / max(1, (a | b).sum())
+    (Rb, tb), (Rc, tc) = poses[label], poses["cv2 USAC_MAGSAC"]
     print()
-    print("| method | err_R (deg) | err_t (deg) | precision | recall | F | ms |")
-    print("|---|---|---|---|---|---|---|")
-    print(f"| BCLNet (random weights) | {net_err[0]:.2f} | {net_err[1]:.2f} | {p:.3f} | "
-          f"{r:.3f} | {f:.3f} | {ms_net:.0f} |")
-    print(f"| cv2 USAC_MAGSAC | {cv_err[0]:.2f} | {cv_err[1]:.2f} | {cv_prf[0]:.3f} | "
-          f"{cv_prf[1]:.3f} | {cv_prf[2]:.3f} | {ms_cv:.0f} |")
-    print(f"\nBCLNet kept {out.kept[1].shape[1]} of {len(pair.xs)} points for its eight-point; "
-          f"full-size verification calls {int((res < 1e-4).sum())} inliers.")
+    print("| method | inliers | ms | median Sampson error of inliers (px) |")
+    print("|---|---|---|---|")
+    for name, n_in, ms, med in rows:
+        print(f"| {name} | {n_in} / {len(p1)} | {ms:.0f} | {med:.3f} |")
+    print()
+    if Rb is not None and Rc is not None:
+        print(f"agreement: inlier sets overlap {jacc:.1%} (intersection / union); the two poses "
+              f"differ by {float(rotation_error_deg(Rb, Rc)):.2f} deg in rotation and "
+              f"{float(translation_error_deg(tb, tc)):.2f} deg in translation direction "
+              f"(no ground truth exists for this pair)")
+    else:
+        print(f"agreement: inlier sets overlap {jacc:.1%}; one method found no pose")
+    print(f"{label}: backend {info['backend']}, network kept {len(info['kept'])} points, "
+          f"fallback: {info['fallback'] or 'none'}; timings (ms) "
+          + ", ".join(f"{k} {v:.0f}" for k, v in info["timings"].items()))
+    if args.out:
+        from .viz import draw_comparison
+
+        draw_comparison(img1, img2, p1, p2, {label: m_b, "cv2 USAC_MAGSAC": m_c}, out=args.out,
+                        suptitle=f"leuven, {len(p1)} SIFT matches, threshold "
+                                 f"{args.threshold} px")
+        print(f"picture: {args.out}")
     return 0
 
 
+# ----------------------------------------------------------------------------------------------
+# match
+# ----------------------------------------------------------------------------------------------
+
+
+def _load_K(path: str, name: str) -> np.ndarray:
+    try:
+        K = np.loadtxt(path, dtype=np.float64)
+    except (OSError, ValueError) as exc:
+        raise SystemExit(f"bclfilter: cannot read {name} from {path}: {exc}") from None
+    if K.size != 9:
+        raise SystemExit(f"bclfilter: {name} file {path} must hold a 3x3 matrix (9 numbers), "
+                         f"got {K.size}")
+    return K.reshape(3, 3)
+
+
+def _intrinsics(args, img1, img2):
+    from .api import intrinsics_from_image_size
+
+    if args.K2 and not args.K:
+        raise SystemExit("bclfilter: --K2 needs --K (the first camera) too")
+    if args.K:
+        K1 = _load_K(args.K, "--K")
+        K2 = _load_K(args.K2, "--K2") if args.K2 else K1
+        return K1, K2, "file"
+    if args.focal:
+        def k(img):
+            h, w = img.shape[:2]
+            cx, cy = args.pp if args.pp else ((w - 1) / 2, (h - 1) / 2)
+            return np.array([[args.focal, 0, cx], [0, args.focal, cy], [0, 0, 1.0]])
+        return k(img1), k(img2), "focal/pp flags"
+    if args.pp:
+        raise SystemExit("bclfilter: --pp needs --focal")
+    K1 = intrinsics_from_image_size(img1.shape[1], img1.shape[0], args.fov)
+    K2 = intrinsics_from_image_size(img2.shape[1], img2.shape[0], args.fov)
+    _say("bclfilter: no --K / --focal given: APPROXIMATE intrinsics from the image size "
+         f"(f = {K1[0, 0]:.0f} px); calibrate for accurate poses")
+    return K1, K2, "image-size approximation"
+
+
+def _npz_matches(path: str):
+    data = np.load(path)
+    keys = set(data.files)
+    for need in ("keypoints1", "keypoints2"):
+        if need not in keys:
+            raise SystemExit(f"bclfilter: {path} needs arrays 'keypoints1', 'keypoints2' and "
+                             f"either 'matches' (M, 2) or 'descriptors1', 'descriptors2'; it "
+                             f"has {sorted(keys)}")
+    kp1 = np.asarray(data["keypoints1"], np.float64).reshape(-1, 2)
+    kp2 = np.asarray(data["keypoints2"], np.float64).reshape(-1, 2)
+    if "matches" in keys:
+        return kp1, kp2, np.asarray(data["matches"])
+    if {"descriptors1", "descriptors2"} <= keys:
+        return _np_matches(kp1, kp2, data["descriptors1"], data["descriptors2"])
+    raise SystemExit(f"bclfilter: {path} has keypoints but neither 'matches' nor "
+                     f"'descriptors1'/'descriptors2'")
+
+
+def _match(args: argparse.Namespace) -> int:
+    import warnings
+
+    import torch
+
+    from .api import BCLFilterWarning
+
+    torch.set_num_threads(args.threads)
+    img1, img2 = _read_image(args.image1), _read_image(args.image2)
+    K1, K2, source = _intrinsics(args, img1, img2)
+    if args.npz:
+        kp1, kp2, idx = _npz_matches(args.npz)
+        features = f"npz:{args.npz}"
+    else:
+        kp1, kp2, idx = _sift_matches(img1, img2, args.features, args.n_features)
+        features = f"{args.features} ({args.n_features})"
+    filt, base = _make_filter(args)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", BCLFilterWarning)
+        kept, info = filt.filter_matches(kp1, kp2, idx, K1, K2, threshold=args.threshold,
+                                         maxIters=args.max_iters, return_info=True)
+    E = info["E"]
+    R = t = None
+    if E is not None and len(kept) >= 5:
+        import cv2
+
+        x1 = cv2.undistortPoints(kp1[kept[:, 0]].reshape(-1, 1, 2), K1, None)
+        x2 = cv2.undistortPoints(kp2[kept[:, 1]].reshape(-1, 1, 2), K2, None)
+        _, R, t, _ = cv2.recoverPose(E, x1, x2, cameraMatrix=np.eye(3))
+    result = {
+        "image1": str(args.image1), "image2": str(args.image2),
+        "intrinsics": {"source": source, "K1": K1.tolist(), "K2": K2.tolist()},
+        "features": features, "num_keypoints": [len(kp1), len(kp2)],
+        "num_matches": int(len(idx)), "num_inliers": int(len(kept)),
+        "threshold_px": args.threshold, "method": _label(base, args.refine),
+        "backend": info["backend"], "fallback": info["fallback"], "weights": info["weights"],
+        "E": None if E is None else np.asarray(E).tolist(),
+        "R": None if R is None else R.tolist(),
+        "t": None if t is None else t.reshape(3).tolist(),
+        "timings_ms": info["timings"],
+        "inlier_matches": np.asarray(kept).tolist(),
+    }
+    text = json.dumps(result, indent=1)
+    if args.json:
+        Path(args.json).write_text(text + "\n")
+        _say(f"bclfilter: {len(kept)} / {len(idx)} matches kept; JSON written to {args.json}")
+    else:
+        print(text)
+    if args.viz:
+        from .viz import draw_matches
+
+        draw_matches(img1, img2, kp1[idx[:, 0]], kp2[idx[:, 1]], info["mask"],
+                     title=result["method"], out=args.viz)
+        _say(f"bclfilter: picture written to {args.viz}")
+    return 0
+
+
+# ----------------------------------------------------------------------------------------------
+# bench (lazy)
+# ----------------------------------------------------------------------------------------------
+
+
+def _bench(argv: list[str]) -> int:
+    try:
+        from . import bench
+    except ModuleNotFoundError as exc:
+        if exc.name != f"{__package__}.bench":
+            raise
+        _say("bclfilter bench: the benchmark module (bclfilter/bench.py) is not part of this "
+             "install")
+        return 2
+    parser = argparse.ArgumentParser(prog="bclfilter bench",
+                                     description=(bench.__doc__ or "").strip().split("\n")[0])
+    bench.add_arguments(parser)
+    return int(bench.run_from_args(parser.parse_args(argv)) or 0)
+
+
+# ----------------------------------------------------------------------------------------------
+# parser
+# ----------------------------------------------------------------------------------------------
+
+
+def _network_flags(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--threshold", type=float, default=1.0, help="inlier threshold in pixels")
+    p.add_argument("--refine", choices=_REFINE_CHOICES, default="magsac",
+                   help="robust estimator after the network ('none': network only)")
+    p.add_argument("--weights", help="BCLNet weights file (default: shipped / "
+                                     "$BCLFILTER_WEIGHTS)")
+    p.add_argument("--random-weights", action="store_true",
+                   help="run the UNTRAINED network (seeded by --seed), clearly labelled")
+    p.add_argument("--max-iters", type=int, default=10000,
+                   help="robust-estimator iterations (OpenCV's default 1000 is too few for "
+                        "nearest-neighbour SIFT matches with ~15%% inliers)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--device", default=None, help="torch device for the network")
+    p.add_argument("--threads", type=int, default=2, help="torch CPU threads")
+    p.add_argument("--n-features", type=int, default=2000)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="bclfilter", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="bclfilter", description=__doc__.splitlines()[0],
+                                     formatter_class=argparse.RawDescriptionHelpFormatter,
+                                     epilog="\n".join(__doc__.splitlines()[2:6]))
     sub = parser.add_subparsers(dest="command", required=True)
-    demo = sub.add_parser("demo", help="BCLNet vs USAC_MAGSAC on a generated pair")
-    demo.add_argument("--seed", type=int, default=7)
-    demo.add_argument("--n", type=int, default=2000, help="correspondences")
-    demo.add_argument("--inlier-ratio", type=float, default=0.2)
-    demo.add_argument("--threads", type=int, default=2)
+
+    demo = sub.add_parser("demo", help="BCLNet vs USAC_MAGSAC on the bundled leuven pair")
+    _network_flags(demo)
+    demo.add_argument("--out", default="demo.png", help="picture to write ('' for none)")
     demo.set_defaults(func=_demo)
+
+    match = sub.add_parser("match", help="filter the matches of two images")
+    match.add_argument("image1")
+    match.add_argument("image2")
+    _network_flags(match)
+    match.add_argument("--K", help="3x3 camera matrix (text) of image 1 (and 2)")
+    match.add_argument("--K2", help="3x3 camera matrix (text) of image 2")
+    match.add_argument("--focal", type=float, help="focal length in pixels (both images)")
+    match.add_argument("--pp", type=float, nargs=2, metavar=("X", "Y"),
+                       help="principal point (default: image centre)")
+    match.add_argument("--fov", type=float, default=None,
+                       help="field of view (deg) for the image-size approximation")
+    match.add_argument("--features", choices=("sift", "orb"), default="sift")
+    match.add_argument("--npz", help="npz with keypoints1, keypoints2 and matches or "
+                                     "descriptors1/descriptors2 (instead of --features)")
+    match.add_argument("--json", help="write the JSON here instead of stdout")
+    match.add_argument("--viz", help="write a picture of the kept matches (PNG)")
+    match.set_defaults(func=_match)
+
+    sub.add_parser("bench", add_help=False,
+                   help="benchmark (bclfilter.bench); 'bclfilter bench --help' for its options")
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] == "bench":
+        return _bench(argv[1:])
     args = build_parser().parse_args(argv)
     return args.func(args)
 
