@@ -253,11 +253,12 @@ def intrinsics_from_image_size(width: int, height: int, fov_deg: float | None = 
 
 
 class _UsacParamsBackend:
-    """Refinement with a caller's ``cv2.UsacParams`` (OpenCV's fourth overload), on normalised
-    points: the threshold is replaced by the normalised one for each call."""
+    """Refinement with a caller's ``cv2.UsacParams`` (OpenCV's fourth overload) for one pair
+    whose mean focal length is ``focal``; ``params.threshold`` is replaced per call."""
 
-    def __init__(self, params):
+    def __init__(self, params, focal: float):
         self.params = params
+        self.focal = float(focal)
         self.name = "USAC_PARAMS"
 
     def estimate(self, x1, x2, threshold, *, prob=0.999, max_iters=1000, order=None):
@@ -268,16 +269,19 @@ class _UsacParamsBackend:
                     "loIterations", "loMethod", "loSampleSize", "maxIterations",
                     "neighborsSearch", "randomGeneratorState", "sampler", "score"):
             setattr(q, key, getattr(self.params, key))
-        q.threshold = float(threshold)
         perm = None
         if order is not None and q.sampler == cv2.SAMPLING_PROSAC:
             perm = np.asarray(order, dtype=np.int64)
             x1, x2 = x1[perm], x2[perm]
-        eye, zero = np.eye(3), np.zeros(5)
+        # the pixel-scaled frame of bclfilter.pipeline.PixelFrameBackend (OpenCV's USAC is not
+        # scale-invariant; this frame behaves as OpenCV on pixel input)
+        f = self.focal
+        q.threshold = float(threshold) * f
+        Kf, zero = np.diag([f, f, 1.0]), np.zeros(5)
         fail = EssentialEstimate(None, np.zeros(n, bool), self.name, False, None, 0.0)
         try:
-            E, mask = cv2.findEssentialMat(np.ascontiguousarray(x1), np.ascontiguousarray(x2),
-                                           eye, eye, zero, zero, q)
+            E, mask = cv2.findEssentialMat(np.ascontiguousarray(x1 * f),
+                                           np.ascontiguousarray(x2 * f), Kf, Kf, zero, zero, q)
         except cv2.error as exc:
             fail.error, fail.seconds = f"cv2.error: {str(exc).strip()}", time.perf_counter() - t0
             return fail
@@ -361,7 +365,8 @@ class BCLFilter:
         results = estimate_normalized_batch(
             self.model, [(p["x1n"], p["x2n"]) for p in prepared],
             [p["threshold_n"] for p in prepared], refine=refine, candidates=self.candidates,
-            prob=prob, max_iters=max_iters, batch_size=self.batch_size,
+            prob=prob, max_iters=max_iters, focals=[p["focal"] for p in prepared],
+            batch_size=self.batch_size,
             no_model_reason=self.no_model_reason)
         if self.model is None:
             warnings.warn(f"bclfilter: {self.no_model_reason}", BCLFilterWarning,
@@ -715,7 +720,10 @@ def find_essential_bcl(points1, points2, *args, refine="method", model: BCLNet |
         params = a["params"]
         if not isinstance(params, cv2.UsacParams):
             raise TypeError(f"params must be a cv2.UsacParams, got {type(params).__name__}")
-        chosen = (_UsacParamsBackend(params) if isinstance(refine, str) and refine == "method"
+        focal = _mean_focal(_camera("cameraMatrix1", a["cameraMatrix1"]),
+                            _camera("cameraMatrix2", a["cameraMatrix2"]))
+        chosen = (_UsacParamsBackend(params, focal)
+                  if isinstance(refine, str) and refine == "method"
                   else _resolve_refine(_UNSET, refine))
         common.update(threshold=params.threshold, prob=params.confidence,
                       maxIters=params.maxIterations)

@@ -40,14 +40,16 @@ import time
 from dataclasses import dataclass, field
 from typing import Sequence, Union
 
+import cv2
 import numpy as np
 import torch
 
-from .estimators import EssentialBackend, get_backend
+from .estimators import EssentialBackend, EssentialEstimate, get_backend
 from .geometry import sampson_distance
 from .model import BCLNet
 
 __all__ = ["FALLBACK_BACKEND", "MIN_CANDIDATES", "MIN_INLIERS", "PipelineResult",
+           "PixelFrameBackend",
            "essential_projection", "estimate_normalized", "estimate_normalized_batch",
            "verify"]
 
@@ -121,10 +123,67 @@ def verify(E: np.ndarray, x1n: np.ndarray, x2n: np.ndarray, threshold: float) ->
     return (d <= float(threshold) ** 2).numpy()
 
 
-def _backend(refine: Refine) -> EssentialBackend | None:
+_OPENCV_FLAGS = {name: getattr(cv2, name) for name in (
+    "RANSAC", "LMEDS", "USAC_DEFAULT", "USAC_MAGSAC", "USAC_PROSAC", "USAC_ACCURATE",
+    "USAC_FAST")}
+
+
+class PixelFrameBackend:
+    """An OpenCV estimator run in a pixel-scaled frame of the normalised points.
+
+    ``cv2.findEssentialMat(f * x1, f * x2, diag(f, f, 1), method, prob, f * threshold)`` is the
+    same geometry as the call on normalised points with ``K = I``, but OpenCV 5's USAC
+    estimators are not scale-invariant: on 40 generated pairs (``same_camera_prob=1``, 1 px,
+    10000 iterations) USAC_MAGSAC on normalised input with ``K = I`` reached acc@5deg 0.60,
+    on pixel input 0.72 and in this frame 0.75. So when the focal length is known the
+    pipeline runs OpenCV here. The squared Sampson distance scales by exactly ``f**2`` between
+    the frames, so the inlier test is unchanged.
+    """
+
+    def __init__(self, method: str, focal: float):
+        self.name = method
+        self.flag = _OPENCV_FLAGS[method]
+        self.focal = float(focal)
+
+    def estimate(self, x1, x2, threshold, *, prob=0.999, max_iters=1000, order=None):
+        t0 = time.perf_counter()
+        n, f = len(x1), self.focal
+        fail = EssentialEstimate(None, np.zeros(n, bool), self.name, False, None, 0.0)
+        if n < 5:
+            fail.error = f"needs at least 5 correspondences, got {n}"
+            return fail
+        perm = None
+        if order is not None and self.name == "USAC_PROSAC":
+            perm = np.asarray(order, dtype=np.int64)
+            x1, x2 = x1[perm], x2[perm]
+        try:
+            E, mask = cv2.findEssentialMat(np.ascontiguousarray(x1 * f),
+                                           np.ascontiguousarray(x2 * f), np.diag([f, f, 1.0]),
+                                           self.flag, prob, float(threshold) * f,
+                                           int(max_iters))
+        except cv2.error as exc:
+            fail.error = f"cv2.error: {str(exc).strip()}"
+            return fail
+        if E is None or mask is None or E.shape[0] < 3 or not np.isfinite(E[:3]).all():
+            fail.error = "no model found"
+            return fail
+        inliers = mask.reshape(-1).astype(bool)
+        if perm is not None:
+            back = np.empty_like(inliers)
+            back[perm] = inliers
+            inliers = back
+        return EssentialEstimate(np.asarray(E[:3], np.float64), inliers, self.name, True, None,
+                                 time.perf_counter() - t0)
+
+
+def _backend(refine: Refine, focal: float | None = None) -> EssentialBackend | None:
+    """The refinement backend; OpenCV methods run in the pixel frame when ``focal`` is known."""
     if refine is None or hasattr(refine, "estimate"):
         return refine
-    return get_backend(refine)
+    backend = get_backend(refine)
+    if focal is not None and backend.name in _OPENCV_FLAGS:
+        return PixelFrameBackend(backend.name, focal)
+    return backend
 
 
 def _ms(t0: float) -> float:
@@ -142,12 +201,12 @@ def _accepted(E: np.ndarray | None, inliers: np.ndarray) -> str | None:
     return None
 
 
-def _fallback(x1n, x2n, threshold, reason, *, prob, max_iters, probabilities=None, kept=None,
-              timings=None) -> PipelineResult:
+def _fallback(x1n, x2n, threshold, reason, *, prob, max_iters, focal=None, probabilities=None,
+              kept=None, timings=None) -> PipelineResult:
     timings = dict(timings or {})
     t0 = time.perf_counter()
-    est = get_backend(FALLBACK_BACKEND).estimate(x1n, x2n, threshold, prob=prob,
-                                                 max_iters=max_iters)
+    est = _backend(FALLBACK_BACKEND, focal).estimate(x1n, x2n, threshold, prob=prob,
+                                                     max_iters=max_iters)
     timings["refine"] = timings.get("refine", 0.0) + _ms(t0)
     t0 = time.perf_counter()
     n = len(x1n)
@@ -165,13 +224,14 @@ def _fallback(x1n, x2n, threshold, reason, *, prob, max_iters, probabilities=Non
                           np.arange(n, dtype=np.int64), FALLBACK_BACKEND, reason, timings)
 
 
-def _finish(x1n, x2n, threshold, e_hat, scores, kept, network_ms, backend, candidates, prob,
-            max_iters) -> PipelineResult:
+def _finish(x1n, x2n, threshold, e_hat, scores, kept, network_ms, refine, focal, candidates,
+            prob, max_iters) -> PipelineResult:
     """Refinement (or not) and verification of one pair after the network ran."""
     n = len(x1n)
     timings = {"network": network_ms}
     probabilities = np.clip(scores.astype(np.float64), 0.0, 1.0)
     t0 = time.perf_counter()
+    backend = _backend(refine, focal)
     if backend is None:
         cand = np.zeros(0, np.int64)
         E = essential_projection(e_hat) if np.all(np.isfinite(e_hat)) else None
@@ -205,8 +265,8 @@ def _finish(x1n, x2n, threshold, e_hat, scores, kept, network_ms, backend, candi
     why = _accepted(E, inliers)
     if why is not None:
         return _fallback(x1n, x2n, threshold, f"degenerate {name} result: {why}", prob=prob,
-                         max_iters=max_iters, probabilities=probabilities, kept=kept,
-                         timings=timings)
+                         max_iters=max_iters, focal=focal, probabilities=probabilities,
+                         kept=kept, timings=timings)
     return PipelineResult(E, inliers, probabilities, kept, cand, name, None, timings)
 
 
@@ -225,6 +285,7 @@ def estimate_normalized_batch(model: BCLNet | None, pairs: Sequence[tuple[np.nda
                               thresholds: float | Sequence[float], *,
                               refine: Refine = "USAC_MAGSAC", candidates: str = "auto",
                               prob: float = 0.999, max_iters: int = 1000, device=None,
+                              focals: float | Sequence[float] | None = None,
                               batch_size: int = 16, no_model_reason: str | None = None
                               ) -> list[PipelineResult]:
     """``estimate_normalized`` for many pairs, one network forward per group of equal ``N``.
@@ -232,14 +293,17 @@ def estimate_normalized_batch(model: BCLNet | None, pairs: Sequence[tuple[np.nda
     Pairs are grouped by their number of correspondences and each group goes through the
     network in chunks of ``batch_size``; pairs are never padded (padding would change the
     network's k-NN graphs and its pooling), so every result equals the per-pair one up to
-    float rounding of batched kernels. The group's network time is split evenly over its
-    pairs in ``timings["network"]``.
+    float rounding of batched kernels. In float32 that rounding (~1e-6) can flip near-ties in
+    the pruning top-k, so a batched result may keep a slightly different set than the
+    per-pair call; a float64 model (``model.double()``) gives the same results to ~1e-12.
+    The group's network time is split evenly over its pairs in ``timings["network"]``.
 
     Args:
         model: an eval-mode ``BCLNet``, or ``None`` (every pair falls back).
         pairs: ``[(x1n (N_i, 2), x2n (N_i, 2)), ...]`` normalised points.
         thresholds: one normalised threshold, or one per pair.
         refine, candidates, prob, max_iters, device: as in ``estimate_normalized``.
+        focals: ``None``, one focal length (pixels) or one per pair (``estimate_normalized``).
         batch_size: most pairs per forward.
         no_model_reason: the ``fallback`` text when ``model`` is ``None``.
     Returns:
@@ -257,7 +321,13 @@ def estimate_normalized_batch(model: BCLNet | None, pairs: Sequence[tuple[np.nda
     if len(thresholds) != len(pairs):
         raise ValueError(f"expected one threshold or {len(pairs)} (one per pair), got "
                          f"{len(thresholds)}")
-    backend = _backend(refine)
+    if focals is None or np.ndim(focals) == 0:
+        focals = [None if focals is None else float(focals)] * len(pairs)
+    focals = [None if f is None else float(f) for f in focals]
+    if len(focals) != len(pairs):
+        raise ValueError(f"expected one focal length or {len(pairs)} (one per pair), got "
+                         f"{len(focals)}")
+    _backend(refine)  # an unknown name fails before any work
     results: list[PipelineResult | None] = [None] * len(pairs)
     groups: dict[int, list[int]] = {}
     for i, (a, _) in enumerate(pairs):
@@ -265,31 +335,34 @@ def estimate_normalized_batch(model: BCLNet | None, pairs: Sequence[tuple[np.nda
         if model is None:
             reason = no_model_reason or "no BCLNet model"
             results[i] = _fallback(*pairs[i], thresholds[i], reason, prob=prob,
-                                   max_iters=max_iters)
+                                   max_iters=max_iters, focal=focals[i])
         elif n < model.config.min_correspondences:
             reason = (f"too few correspondences for BCLNet: N={n} < "
                       f"{model.config.min_correspondences}")
             results[i] = _fallback(*pairs[i], thresholds[i], reason, prob=prob,
-                                   max_iters=max_iters)
+                                   max_iters=max_iters, focal=focals[i])
         else:
             groups.setdefault(n, []).append(i)
     if groups:
         dev = _model_device(model, device)
+        dtype = next(model.parameters()).dtype  # float32 normally; float64 for exact checks
     for n, idx in groups.items():
         for start in range(0, len(idx), batch_size):
             chunk = idx[start:start + batch_size]
             x = torch.from_numpy(np.stack([np.concatenate(pairs[i], axis=1) for i in chunk]))
             t0 = time.perf_counter()
             with torch.inference_mode():
-                out = model(x.to(device=dev, dtype=torch.float32))
+                out = model(x.to(device=dev, dtype=dtype))
             e_hat = out.E_hat.double().cpu().numpy()
             scores = out.scores.double().cpu().numpy()
             kept = out.kept[1].cpu().numpy().astype(np.int64)
             net_ms = _ms(t0) / len(chunk)
             for j, i in enumerate(chunk):
                 results[i] = _finish(*pairs[i], thresholds[i], e_hat[j], scores[j], kept[j],
-                                     net_ms, backend, candidates, prob, max_iters)
+                                     net_ms, refine, focals[i], candidates, prob, max_iters)
     for r in results:
+        if r.E is not None:  # OpenCV's USAC returns E at an arbitrary scale
+            r.E = np.asarray(r.E, dtype=np.float64) / np.linalg.norm(r.E)
         r.timings["total"] = sum(r.timings.get(k, 0.0) for k in ("network", "refine", "verify"))
     return results
 
@@ -297,7 +370,8 @@ def estimate_normalized_batch(model: BCLNet | None, pairs: Sequence[tuple[np.nda
 def estimate_normalized(model: BCLNet | None, x1n: np.ndarray, x2n: np.ndarray,
                         threshold: float, *, refine: Refine = "USAC_MAGSAC",
                         candidates: str = "auto", prob: float = 0.999, max_iters: int = 1000,
-                        device=None, no_model_reason: str | None = None) -> PipelineResult:
+                        device=None, focal: float | None = None,
+                        no_model_reason: str | None = None) -> PipelineResult:
     """Essential matrix and inlier mask of one pair with BCLNet (see the module docstring).
 
     Args:
@@ -311,10 +385,14 @@ def estimate_normalized(model: BCLNet | None, x1n: np.ndarray, x2n: np.ndarray,
             ``"kept"`` (the network's N/4), ``"all"``.
         prob, max_iters: passed to the refinement and the fallback.
         device: where the network runs; must be the model's device (default).
+        focal: the (mean) focal length in pixels the points were normalised with. When given,
+            OpenCV estimators run in a pixel-scaled frame (``PixelFrameBackend``), where
+            OpenCV 5's USAC behaves as on pixel input; ``None``: on the normalised points.
         no_model_reason: the ``fallback`` text when ``model`` is ``None``.
     Returns:
         ``PipelineResult``.
     """
     return estimate_normalized_batch(model, [(x1n, x2n)], threshold, refine=refine,
                                      candidates=candidates, prob=prob, max_iters=max_iters,
-                                     device=device, no_model_reason=no_model_reason)[0]
+                                     device=device, focals=focal,
+                                     no_model_reason=no_model_reason)[0]
