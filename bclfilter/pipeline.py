@@ -234,7 +234,9 @@ def _finish(x1n, x2n, threshold, e_hat, scores, kept, network_ms, refine, focal,
     backend = _backend(refine, focal)
     if backend is None:
         cand = np.zeros(0, np.int64)
-        E = essential_projection(e_hat) if np.all(np.isfinite(e_hat)) else None
+        finite = np.all(np.isfinite(e_hat))
+        E = essential_projection(e_hat) if finite else None
+        failure = None if finite else "non-finite network E_hat"
         name = "BCLNET"
     else:
         name = f"BCLNET+{backend.name}"
@@ -257,12 +259,13 @@ def _finish(x1n, x2n, threshold, e_hat, scores, kept, network_ms, refine, focal,
         est = backend.estimate(x1n[cand], x2n[cand], threshold, prob=prob, max_iters=max_iters,
                                order=order)
         E = est.E if est.ok else None
+        failure = None if est.ok else f"{backend.name} failed: {est.error}"
     timings["refine"] = _ms(t0)
     t0 = time.perf_counter()
     inliers = verify(E, x1n, x2n, threshold) if E is not None and np.all(np.isfinite(E)) \
         else np.zeros(n, bool)
     timings["verify"] = _ms(t0)
-    why = _accepted(E, inliers)
+    why = failure or _accepted(E, inliers)
     if why is not None:
         return _fallback(x1n, x2n, threshold, f"degenerate {name} result: {why}", prob=prob,
                          max_iters=max_iters, focal=focal, probabilities=probabilities,
