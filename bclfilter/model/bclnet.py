@@ -11,6 +11,8 @@ from ..geometry import symmetric_epipolar_distance, weighted_eight_point
 from .config import BCLNetConfig
 from .pruning_module import PruningModule
 
+IMPLS = ("fast", "reference")
+
 
 @dataclass
 class BCLNetOutput:
@@ -53,13 +55,18 @@ class BCLNet(nn.Module):
 
     Args:
         config: a ``BCLNetConfig`` (default: the outdoor model, 150 clusters).
+        impl: ``"fast"`` (default) or ``"reference"``: how the grouped graph convolutions and
+            their k-NN searches are computed (see ``bclfilter.model.graph_conv``). Both use the
+            same parameters and state dict and compute the same function; ``"reference"`` is
+            the literal formulation, kept for tests and benchmarks. Switch later with
+            :meth:`set_impl`.
 
     ``forward(x)``: ``x (B, N, 4)`` correspondences ``[x1 y1 x2 y2]`` normalised by each
     camera's intrinsics; ``N >= config.min_correspondences`` (32 by default), else
     ``ValueError``. Returns a ``BCLNetOutput``.
     """
 
-    def __init__(self, config: BCLNetConfig | None = None):
+    def __init__(self, config: BCLNetConfig | None = None, impl: str = "fast"):
         super().__init__()
         self.config = config = config or BCLNetConfig()
         common = dict(channels=config.channels, clusters=config.clusters, heads=config.heads,
@@ -69,6 +76,17 @@ class BCLNet(nn.Module):
         self.pruning_1 = PruningModule(6, k=config.knn[1], groups=config.groups[1], head=True,
                                        **common)
         self.official_names = {"pruning_0": "ds_0", "pruning_1": "ds_1"}
+        self.set_impl(impl)
+
+    def set_impl(self, impl: str) -> BCLNet:
+        """Select ``"fast"`` or ``"reference"`` graph convolutions; returns ``self``."""
+        if impl not in IMPLS:
+            raise ValueError(f"impl must be one of {IMPLS}, got {impl!r}")
+        for module in self.modules():
+            if hasattr(module, "impl") and module is not self:
+                module.impl = impl
+        self.impl = impl
+        return self
 
     def forward(self, x: torch.Tensor) -> BCLNetOutput:
         if x.dim() != 3 or x.shape[-1] != 4:

@@ -12,7 +12,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from .graph_conv import GroupedGraphConv
-from .layers import PointwiseBlock, layer_norm_channels
+from .layers import Conv1x1, PointwiseBlock, layer_norm_channels
 from .resnet_block import ResNetBlock
 
 
@@ -34,7 +34,7 @@ class BCMAttention(nn.Module):
         self.q_graph = GroupedGraphConv(channels, k, groups)
         self.k_graph = GroupedGraphConv(channels, k, groups)
         self.v_graph = GroupedGraphConv(channels, k, groups)
-        self.project_out = nn.Conv1d(channels, channels, 1)
+        self.project_out = Conv1x1(channels, channels)
         self.official_names = {"q_embed": "query_filter", "k_embed": "key_filter",
                                "v_embed": "value_filter", "q_graph": "gcn_q",
                                "k_graph": "gcn_k", "v_graph": "gcn_v"}

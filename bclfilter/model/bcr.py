@@ -7,7 +7,7 @@ import torch
 from torch import nn
 
 from .graph_conv import GroupedGraphConv
-from .layers import PointwiseBlock
+from .layers import Conv1x1, PointwiseBlock
 from .resnet_block import ResNetBlock
 
 
@@ -25,9 +25,9 @@ class RecalibrationWeight(nn.Module):
         self.project = PointwiseBlock(channels, channels)
         self.knn_project = PointwiseBlock(channels, channels)
         self.local = GroupedGraphConv(channels, k, groups)
-        self.global_conv1 = nn.Conv1d(channels, inner, 1)
+        self.global_conv1 = Conv1x1(channels, inner)
         self.global_bn1 = nn.BatchNorm1d(inner)
-        self.global_conv2 = nn.Conv1d(inner, channels, 1)
+        self.global_conv2 = Conv1x1(inner, channels)
         self.global_bn2 = nn.BatchNorm1d(channels)
         self.official_names = {"project": "project_be", "knn_project": "project_knn",
                                "local": "local_att", "global_conv1": "global_att.1",

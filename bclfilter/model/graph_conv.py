@@ -5,12 +5,34 @@ itself first), in distance order. The edge feature of neighbour j is ``[f_i, f_i
 k neighbours form ``groups`` consecutive groups of ``s = k // groups``; a (1 x s) convolution
 with stride s turns each group into one vector, then a (1 x groups) convolution aggregates the
 groups. Both convolutions are followed by BatchNorm and ReLU.
+
+Two implementations compute the same function from the same parameters:
+
+* ``"reference"``: the formulation above, literally: an edge tensor ``(B, 2C, N, k)`` and two
+  ``Conv2d``. Kept as the correctness reference for tests and the speed benchmark.
+* ``"fast"`` (default): by linearity the group convolution of tap t (position t inside its
+  group) with weight ``[A_t | B_t]`` on ``[f_i, f_i - f_j]`` is ``(A_t + B_t) f_i - B_t f_j``.
+  So we project the features once per tap (``s + 1`` matrix products of ``C x C`` per point
+  instead of ``k``, each over ``2C`` inputs), gather the tap projections at the neighbour
+  indices and sum them; the edge tensor is never built. The group tensor stays channels-last
+  ``(B, N, groups, C)`` so the aggregation convolution is one matrix product over
+  ``groups * C`` inputs. In eval mode both BatchNorms are folded into the preceding linear
+  maps. The k-NN search runs in row chunks with a set-maximum prefilter
+  (:func:`knn_indices_chunked`), O(N * chunk) memory, and returns the same indices.
 """
 
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from torch import nn
+
+#: Rows of the distance matrix computed at once by the chunked k-NN (memory O(chunk * N)).
+KNN_CHUNK_ROWS = 512
+#: Smallest N for which the chunked k-NN uses the set-maximum prefilter (measured crossover).
+KNN_PREFILTER_MIN_N = 1536
+#: Columns per interleaved set of the set-maximum prefilter of the chunked k-NN.
+KNN_GROUPS = 16
 
 
 def knn_indices(features: torch.Tensor, k: int) -> torch.Tensor:
@@ -29,6 +51,77 @@ def knn_indices(features: torch.Tensor, k: int) -> torch.Tensor:
     sq = torch.sum(features ** 2, dim=1, keepdim=True)              # (B, 1, N)
     neg_dist = -sq - inner - sq.transpose(2, 1)                      # (B, N, N)
     return neg_dist.topk(k=k, dim=-1)[1]
+
+
+def knn_indices_chunked(features: torch.Tensor, k: int, chunk: int | None = None,
+                        groups: int = KNN_GROUPS) -> torch.Tensor:
+    """Same result as :func:`knn_indices` (same distance formula, same rounding), faster and in
+    O(N * chunk) memory.
+
+    Per chunk of rows the distance rows are computed with the official formula; the N columns
+    are dealt into ``nb = ceil(N / groups)`` interleaved column sets (set ``c`` holds columns
+    ``c, c + nb, c + 2 nb, ...``), and only the ``k`` sets with the largest maxima are
+    searched. Every one of the k nearest neighbours lies in one of them: a set holding a top-k
+    value has a maximum at least that value, and if it were not among the k best sets there
+    would be k values larger than a top-k value. This turns a top-k over N values per row into
+    an element-wise maximum of ``groups`` contiguous slices (vectorised) and two top-k over
+    ``nb`` and ``k * groups`` values. torch has no fused distance + top-k on CPU, hence written
+    here. The candidates are kept in increasing column order so that exact ties (duplicate
+    correspondences) come out in the same order as from a top-k over the whole row.
+
+    Args:
+        features: ``(B, C, N)``.
+        k: neighbours per point, ``k <= N``.
+        chunk: rows per chunk (default ``KNN_CHUNK_ROWS``).
+    Returns:
+        ``(B, N, k)`` int64 indices, nearest first.
+    """
+    b, c, n = features.shape
+    chunk = chunk or KNN_CHUNK_ROWS
+    ft = features.transpose(1, 2)                                    # (B, N, C) view
+    sq = torch.sum(features ** 2, dim=1, keepdim=True)               # (B, 1, N)
+    neg_sq = -sq
+    nb = -(-n // groups)
+    pad = nb * groups - n
+    kb = min(k, nb)
+    offsets = torch.arange(groups, device=features.device) * nb
+    out = torch.empty(b, n, k, dtype=torch.long, device=features.device)
+    for start in range(0, n, chunk):
+        stop = min(n, start + chunk)
+        rows = stop - start
+        # -|x_j|^2 - (-2 x_i.x_j) - |x_i|^2, rounded exactly as knn_indices does it.
+        d = torch.add(neg_sq, torch.bmm(ft[:, start:stop], features), alpha=2)
+        d.sub_(sq[:, :, start:stop].transpose(1, 2))                 # (B, R, N)
+        if n < KNN_PREFILTER_MIN_N:                  # the prefilter pays off from about here
+            out[:, start:stop] = d.topk(k, dim=-1)[1]
+            continue
+        if pad:
+            d = F.pad(d, (0, pad), value=float("-inf"))
+        best = d.view(b, rows, groups, nb).amax(dim=2).topk(kb, dim=-1, sorted=False)[1]
+        best = best.sort(dim=-1).values
+        # Candidates in increasing column order, so exact ties resolve as in a full top-k.
+        cand = (best.unsqueeze(2) + offsets.view(groups, 1)).view(b, rows, groups * kb)
+        sel = torch.gather(d, 2, cand).topk(k, dim=-1)[1]
+        out[:, start:stop] = torch.gather(cand, 2, sel)
+    return out
+
+
+def _bn_affine(bn: nn.BatchNorm1d | nn.BatchNorm2d) -> tuple[torch.Tensor, torch.Tensor]:
+    """Eval-mode BatchNorm as ``x * scale + shift`` (per channel)."""
+    scale = bn.weight * torch.rsqrt(bn.running_var + bn.eps)
+    return scale, bn.bias - bn.running_mean * scale
+
+
+def _batch_norm_rows(x: torch.Tensor, bn: nn.BatchNorm1d | nn.BatchNorm2d) -> torch.Tensor:
+    """``bn`` applied to ``x (M, C)`` (channels last), training or eval, same statistics and
+    running-average update as the module on its own layout."""
+    if bn.training and bn.momentum is None:
+        raise NotImplementedError("cumulative-average BatchNorm (momentum=None) not supported")
+    if bn.training and bn.num_batches_tracked is not None:
+        bn.num_batches_tracked.add_(1)
+    return F.batch_norm(x, bn.running_mean, bn.running_var, bn.weight, bn.bias,
+                        training=bn.training or bn.running_mean is None,
+                        momentum=bn.momentum if bn.momentum is not None else 0.0, eps=bn.eps)
 
 
 def edge_features(features: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
@@ -73,7 +166,48 @@ class GroupedGraphConv(nn.Module):
         self.official_names = {"group_conv": "conv.0", "group_bn": "conv.1",
                                "aggregate_conv": "conv.3", "aggregate_bn": "conv.4"}
 
+        self.impl = "fast"
+
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self.impl == "fast":
+            return self._forward_fast(x)
+        return self._forward_reference(x)
+
+    def _forward_fast(self, x: torch.Tensor) -> torch.Tensor:
+        b, c, n = x.shape
+        k, g = self.k, self.groups
+        s = k // g
+        idx = knn_indices_chunked(x, k)                              # (B, N, k)
+        w = self.group_conv.weight[:, :, 0, :]                       # (C, 2C, s)
+        w_centre = (w[:, :c] + w[:, c:]).sum(dim=2)                  # (C, C)
+        w_taps = w[:, c:].permute(2, 0, 1).reshape(s * c, c)         # (s*C, C): tap-major
+        bias = self.group_conv.bias
+        w_agg = self.aggregate_conv.weight[:, :, 0, :].permute(0, 2, 1).reshape(c, g * c)
+        b_agg = self.aggregate_conv.bias
+        fold = not self.training
+        if fold:  # eval: BN is a fixed affine map; fold it into the linear maps before it
+            s1, t1 = _bn_affine(self.group_bn)
+            w_centre, w_taps = w_centre * s1[:, None], w_taps * s1.repeat(s)[:, None]
+            bias = bias * s1 + t1
+            s2, t2 = _bn_affine(self.aggregate_bn)
+            w_agg, b_agg = w_agg * s2[:, None], b_agg * s2 + t2
+        xt = x.transpose(1, 2).reshape(b * n, c)                     # (B*N, C)
+        centre = torch.addmm(bias, xt, w_centre.t())                 # (B*N, C)
+        taps = (xt @ w_taps.t()).view(b * n * s, c)                  # row (p*s + t) = B_t f_p
+        # Row of tap t of neighbour j = (batch offset + j) * s + t, t = position mod s.
+        base = (torch.arange(b, device=x.device) * n).view(b, 1, 1)
+        rows = ((idx + base) * s + torch.arange(k, device=x.device) % s).view(-1)
+        gathered = taps.index_select(0, rows).view(b * n, g, s, c).sum(dim=2)  # (B*N, g, C)
+        groups = (centre.unsqueeze(1) - gathered).view(b * n * g, c)
+        if not fold:
+            groups = _batch_norm_rows(groups, self.group_bn)
+        groups = torch.relu(groups).view(b * n, g * c)
+        out = torch.addmm(b_agg, groups, w_agg.t())                  # (B*N, C)
+        if not fold:
+            out = _batch_norm_rows(out, self.aggregate_bn)
+        return torch.relu(out).view(b, n, c).transpose(1, 2)
+
+    def _forward_reference(self, x: torch.Tensor) -> torch.Tensor:
         idx = knn_indices(x, self.k)
         edges = edge_features(x, idx)                                # (B, 2C, N, k)
         out = torch.relu(self.group_bn(self.group_conv(edges)))     # (B, C, N, groups)

@@ -6,7 +6,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from .layers import instance_norm
+from .layers import Conv1x1, instance_batch_norm
 
 
 class DiffPool(nn.Module):
@@ -18,11 +18,13 @@ class DiffPool(nn.Module):
     def __init__(self, channels: int, clusters: int):
         super().__init__()
         self.bn = nn.BatchNorm1d(channels)
-        self.conv = nn.Conv1d(channels, clusters, 1)
+        self.conv = Conv1x1(channels, clusters)
         self.official_names = {"bn": "conv.1", "conv": "conv.3"}
+        self.impl = "fast"
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        s = torch.softmax(self.conv(torch.relu(self.bn(instance_norm(x, 1e-3)))), dim=2)
+        fuse = self.impl == "fast"
+        s = torch.softmax(self.conv(torch.relu(instance_batch_norm(x, self.bn, 1e-3, fuse))), dim=2)
         return torch.matmul(x, s.transpose(1, 2))
 
 
@@ -36,11 +38,13 @@ class DiffUnpool(nn.Module):
     def __init__(self, channels: int, clusters: int):
         super().__init__()
         self.bn = nn.BatchNorm1d(channels)
-        self.conv = nn.Conv1d(channels, clusters, 1)
+        self.conv = Conv1x1(channels, clusters)
         self.official_names = {"bn": "conv.1", "conv": "conv.3"}
+        self.impl = "fast"
 
     def forward(self, x_up: torch.Tensor, x_down: torch.Tensor) -> torch.Tensor:
-        s = torch.softmax(self.conv(torch.relu(self.bn(instance_norm(x_up, 1e-3)))), dim=1)
+        s = torch.softmax(self.conv(torch.relu(instance_batch_norm(x_up, self.bn, 1e-3,
+                                                            self.impl == "fast"))), dim=1)
         return torch.matmul(x_down, s)
 
 
@@ -55,19 +59,21 @@ class OAFilter(nn.Module):
     def __init__(self, channels: int, clusters: int):
         super().__init__()
         self.bn1 = nn.BatchNorm1d(channels)
-        self.conv1 = nn.Conv1d(channels, channels, 1)
+        self.conv1 = Conv1x1(channels, channels)
         self.cluster_bn = nn.BatchNorm1d(clusters)
-        self.cluster_conv = nn.Conv1d(clusters, clusters, 1)
+        self.cluster_conv = Conv1x1(clusters, clusters)
         self.bn3 = nn.BatchNorm1d(channels)
-        self.conv3 = nn.Conv1d(channels, channels, 1)
+        self.conv3 = Conv1x1(channels, channels)
         self.official_names = {"bn1": "conv1.1", "conv1": "conv1.3", "cluster_bn": "conv2.0",
                                "cluster_conv": "conv2.2", "bn3": "conv3.2", "conv3": "conv3.4"}
+        self.impl = "fast"
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        a = self.conv1(torch.relu(self.bn1(instance_norm(x, 1e-3)))).transpose(1, 2)  # (B,M,C)
+        fuse = self.impl == "fast"
+        a = self.conv1(torch.relu(instance_batch_norm(x, self.bn1, 1e-3, fuse))).transpose(1, 2)
         a = a + self.cluster_conv(torch.relu(self.cluster_bn(a)))
         a = a.transpose(1, 2)                                                         # (B,C,M)
-        return self.conv3(torch.relu(self.bn3(instance_norm(a, 1e-3)))) + x
+        return self.conv3(torch.relu(instance_batch_norm(a, self.bn3, 1e-3, fuse))) + x
 
 
 class OrderAwareBranch(nn.Module):

@@ -12,7 +12,7 @@ from torch import nn
 
 from .bcma import BCMA
 from .bcr import BCR
-from .layers import PointwiseBlock
+from .layers import Conv1x1, PointwiseBlock
 from .order_aware import OrderAwareBranch
 from .resnet_block import ResNetBlock
 
@@ -59,15 +59,15 @@ class PruningModule(nn.Module):
         self.encoder = nn.Sequential(*(ResNetBlock(channels, channels) for _ in range(3)))
         self.stage_a = ConsensusStage(channels, clusters, k, groups, heads, reduction, 1)
         self.stage_b = ConsensusStage(channels, clusters, k, groups, heads, reduction, 2)
-        self.classifier_0 = nn.Conv1d(channels, 1, 1)
+        self.classifier_0 = Conv1x1(channels, 1)
         self.refine = ResNetBlock(channels, channels)
-        self.classifier_1 = nn.Conv1d(channels, 1, 1)
+        self.classifier_1 = Conv1x1(channels, 1)
         self.official_names = {"stem": "conv", "encoder": "embed_00", "stage_a": "",
                                "stage_b": "", "classifier_0": "linear_0",
                                "refine": "embed_1.0", "classifier_1": "linear_1"}
         if head:
             self.head_block = ResNetBlock(channels, channels)
-            self.head_linear = nn.Conv1d(channels, 2, 1)
+            self.head_linear = Conv1x1(channels, 2)
             self.official_names.update(head_block="embed_2", head_linear="linear_2")
         else:
             self.head_block = None

@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from .layers import instance_norm
+from .layers import Conv1x1, instance_batch_norm
 
 
 class ResNetBlock(nn.Module):
@@ -24,15 +24,17 @@ class ResNetBlock(nn.Module):
         if not pre and c_in != c_out:
             raise ValueError(f"identity shortcut needs c_in == c_out, got {c_in} -> {c_out}")
         self.pre = pre
-        self.conv1 = nn.Conv1d(c_in, c_out, 1)
+        self.conv1 = Conv1x1(c_in, c_out)
         self.bn1 = nn.BatchNorm1d(c_out)
-        self.conv2 = nn.Conv1d(c_out, c_out, 1)
+        self.conv2 = Conv1x1(c_out, c_out)
         self.bn2 = nn.BatchNorm1d(c_out)
-        self.shortcut = nn.Conv1d(c_in, c_out, 1)
+        self.shortcut = Conv1x1(c_in, c_out)
         self.official_names = {"conv1": "left.0", "bn1": "left.2", "conv2": "left.4",
                                "bn2": "left.6", "shortcut": "right.0"}
+        self.impl = "fast"
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        out = torch.relu(self.bn1(instance_norm(self.conv1(x))))
-        out = self.bn2(instance_norm(self.conv2(out)))
+        fuse = self.impl == "fast"
+        out = torch.relu(instance_batch_norm(self.conv1(x), self.bn1, 1e-5, fuse))
+        out = instance_batch_norm(self.conv2(out), self.bn2, 1e-5, fuse)
         return torch.relu(out + (self.shortcut(x) if self.pre else x))

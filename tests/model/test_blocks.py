@@ -35,4 +35,4 @@ def test_grouped_graph_conv_groups_in_distance_order():
     e = edge_features(x, idx)
     manual = torch.relu(conv.group_bn(conv.group_conv(e)))
     manual = torch.relu(conv.aggregate_bn(conv.aggregate_conv(manual))).squeeze(3)
-    assert torch.allclose(out, manual)
+    assert torch.allclose(out, manual, atol=1e-5, rtol=1e-5)

@@ -32,7 +32,8 @@ def official_model(shared_reference):
     if not path.exists():
         pytest.skip(f"{path} not present")
     ckpt = torch.load(path, map_location="cpu", weights_only=True)
-    model = BCLNet(BCLNetConfig(clusters=150))
+    # The literal formulation; the fast path is held to it in test_fast_path.py.
+    model = BCLNet(BCLNetConfig(clusters=150), impl="reference")
     model.load_state_dict(from_official(model, ckpt["state_dict"]), strict=True)
     return model.eval()
 
@@ -86,8 +87,9 @@ def test_every_stage_matches_official_forward(official_model, shared_reference, 
     assert torch.allclose(ref_res, case["residuals"], rtol=1e-4, atol=1e-9)
 
 
+@pytest.mark.parametrize("impl", ["reference", "fast"])
 @pytest.mark.parametrize("n", [1000, 2000])
-def test_end_to_end_matches_official_forward(official_model, shared_reference, n):
+def test_end_to_end_matches_official_forward(official_model, shared_reference, n, impl):
     """The plain forward, with its own top-k choices. Near-ties broken differently in the
     top-k move a few points in and out of the kept sets, so module 1 is compared as sorted
     sets and E_hat with the tolerance that survives it (measured: 2e-6 at N = 1000, 4e-5 to
@@ -95,7 +97,8 @@ def test_end_to_end_matches_official_forward(official_model, shared_reference, n
     case = torch.load(shared_reference / "official_forward_vectors.pt",
                       weights_only=True)["cases"][n]
     with torch.no_grad():
-        out = official_model(case["x"][None])
+        out = official_model.set_impl(impl)(case["x"][None])
+    official_model.set_impl("reference")
     ours = [t[0] for t in out.logits]
     for a, b in zip(ours[2:], case["logits"][2:]):
         d = (a.sort().values - b.sort().values).abs()
