@@ -1,0 +1,409 @@
+import warnings
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+import bclfilter
+from bclfilter import api
+from bclfilter.api import BCLFilter, BCLFilterWarning
+from bclfilter.data.synthetic import SyntheticConfig, generate_pairs
+from bclfilter.model import BCLNet, BCLNetConfig
+from bclfilter.pipeline import verify
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    torch.set_num_threads(1)
+
+
+@pytest.fixture(scope="module")
+def model():
+    torch.manual_seed(0)
+    return BCLNet(BCLNetConfig()).eval()
+
+
+@pytest.fixture(scope="module")
+def scene():
+    """A generated pair seen by one camera with fx == fy (so the focal/pp overload applies),
+    pixel coordinates on a 1/8 px grid (exact in float32)."""
+    p = generate_pairs(21, 1, SyntheticConfig.from_dict(
+        {"n_points": 240, "inlier_ratio": 0.5, "noise_px": 0.5}))[0]
+    f, cx, cy = 700.0, 320.5, 240.25
+    K = np.array([[f, 0, cx], [0, f, cy], [0, 0, 1.0]])
+    p1 = np.round((p.xs[:, :2] * f + [cx, cy]) * 8) / 8
+    p2 = np.round((p.xs[:, 2:] * f + [cx, cy]) * 8) / 8
+    return {"p1": p1, "p2": p2, "K": K, "f": f, "pp": (cx, cy), "gt": p.is_inlier}
+
+
+def _same(a, b):
+    (Ea, ma), (Eb, mb) = a[:2], b[:2]
+    np.testing.assert_allclose(Ea, Eb, atol=1e-9)
+    np.testing.assert_array_equal(ma, mb)
+
+
+# ---------------------------------------------------------------------------------- overloads
+
+
+def test_return_types_and_recover_pose(scene, model):
+    E, mask = bclfilter.find_essential_bcl(scene["p1"], scene["p2"], scene["K"], model=model)
+    assert isinstance(E, np.ndarray) and E.dtype == np.float64 and E.shape == (3, 3)
+    assert mask.dtype == np.uint8 and mask.shape == (len(scene["p1"]), 1)
+    assert set(np.unique(mask)) <= {0, 1} and mask.sum() >= 5
+    n_good, R, t, _ = cv2.recoverPose(E, scene["p1"], scene["p2"], cameraMatrix=scene["K"],
+                                      mask=mask.copy())
+    assert n_good > 0 and np.allclose(R @ R.T, np.eye(3), atol=1e-9)
+
+
+def test_the_four_overloads_agree(scene, model):
+    p1, p2, K = scene["p1"], scene["p2"], scene["K"]
+    ref = bclfilter.find_essential_bcl(p1, p2, K, cv2.USAC_MAGSAC, 0.999, 1.0, 1000,
+                                       model=model, return_info=True)
+    assert ref[2]["overload"] == "camera" and ref[2]["fallback"] is None
+    forms = [
+        ((p1, p2), dict(cameraMatrix=K, method=cv2.USAC_MAGSAC, prob=0.999, threshold=1.0)),
+        ((p1, p2, scene["f"], scene["pp"], cv2.USAC_MAGSAC, 0.999, 1.0, 1000), {}),
+        ((p1, p2), dict(focal=scene["f"], pp=scene["pp"], threshold=1.0)),
+        ((p1, p2, K, None, K, None, cv2.USAC_MAGSAC, 0.999, 1.0), {}),
+        ((p1, p2, K, np.zeros(5), K, np.zeros((1, 5)), cv2.USAC_MAGSAC), {}),
+        ((p1, p2, K), dict(cameraMatrix2=K)),
+    ]
+    for args, kw in forms:
+        _same(ref, bclfilter.find_essential_bcl(*args, model=model, **kw))
+    params = cv2.UsacParams()
+    params.threshold, params.confidence, params.maxIterations = 1.0, 0.999, 1000
+    out = bclfilter.find_essential_bcl(p1, p2, K, K, None, None, params, refine="magsac",
+                                       model=model, return_info=True)
+    assert out[2]["overload"] == "usac_params"
+    _same(ref, out)
+
+
+def test_usac_params_refinement_runs_opencv_usac(scene, model):
+    params = cv2.UsacParams()
+    params.threshold = 1.0
+    E, mask, info = bclfilter.find_essential_bcl(scene["p1"], scene["p2"], scene["K"],
+                                                 scene["K"], None, None, params, model=model,
+                                                 return_info=True)
+    assert info["backend"] in ("BCLNET+USAC_PARAMS", "USAC_MAGSAC")
+    assert E.shape == (3, 3) and mask.shape == (len(scene["p1"]), 1)
+
+
+@pytest.mark.parametrize("layout", ["n2_f64", "n12_f32", "1n2_f32", "list", "tensor"])
+def test_point_layouts(scene, model, layout):
+    p1, p2, K = scene["p1"], scene["p2"], scene["K"]
+    ref = bclfilter.find_essential_bcl(p1, p2, K, model=model)
+    conv = {"n2_f64": lambda a: a, "n12_f32": lambda a: a.astype(np.float32).reshape(-1, 1, 2),
+            "1n2_f32": lambda a: a.astype(np.float32)[None], "list": lambda a: a.tolist(),
+            "tensor": lambda a: torch.from_numpy(a)}[layout]
+    _same(ref, bclfilter.find_essential_bcl(conv(p1), conv(p2), K, model=model))
+
+
+def test_mask_argument_is_filled_in_place(scene, model):
+    out = np.full((len(scene["p1"]), 1), 7, np.uint8)
+    E, mask = bclfilter.find_essential_bcl(scene["p1"], scene["p2"], scene["K"], mask=out,
+                                           model=model)
+    assert mask is out and set(np.unique(out)) <= {0, 1}
+    with pytest.raises(ValueError, match="mask must have N = 240 elements"):
+        bclfilter.find_essential_bcl(scene["p1"], scene["p2"], scene["K"],
+                                     mask=np.zeros(3, np.uint8), model=model)
+
+
+def test_mask_is_the_threshold_rule_over_all_points(scene, model):
+    for thr in (0.5, 2.0):
+        E, mask, info = bclfilter.find_essential_bcl(scene["p1"], scene["p2"], scene["K"],
+                                                     threshold=thr, model=model,
+                                                     return_info=True)
+        x1 = api._normalise(scene["p1"], scene["K"], None)
+        x2 = api._normalise(scene["p2"], scene["K"], None)
+        assert info["threshold_normalized"] == pytest.approx(thr / scene["f"])
+        np.testing.assert_array_equal(mask.ravel() > 0, verify(E, x1, x2, thr / scene["f"]))
+
+
+def test_info_dict(scene, model):
+    E, mask, info = bclfilter.find_essential_bcl(scene["p1"], scene["p2"], scene["K"],
+                                                 model=model, return_info=True)
+    n = len(scene["p1"])
+    assert info["probabilities"].shape == (n,) and info["kept"].shape == (n // 4,)
+    assert info["num_inliers"] == int(mask.sum())
+    assert info["backend"] == "BCLNET+USAC_MAGSAC" and info["fallback"] is None
+    assert {"network", "refine", "verify", "total"} <= set(info["timings"])
+    assert info["weights"] == "given model"
+
+
+@pytest.mark.parametrize("method,refine,backend", [
+    (cv2.RANSAC, "method", "BCLNET+RANSAC"), (cv2.USAC_PROSAC, "method", "BCLNET+USAC_PROSAC"),
+    (None, "prosac", "BCLNET+USAC_PROSAC"), (None, "RANSAC", "BCLNET+RANSAC"),
+    (cv2.USAC_ACCURATE, "method", "BCLNET+USAC_ACCURATE")])
+def test_method_selects_the_refinement(scene, model, method, refine, backend):
+    args = (scene["p1"], scene["p2"], scene["K"]) + (() if method is None else (method,))
+    *_, info = bclfilter.find_essential_bcl(*args, refine=refine, model=model,
+                                            return_info=True)
+    assert info["backend"] == backend
+
+
+def test_network_only_and_conflicts(scene, model):
+    *_, info = bclfilter.find_essential_bcl(scene["p1"], scene["p2"], scene["K"], refine=None,
+                                            model=model, return_info=True)
+    # random weights: the network-only estimate is degenerate here and falls back, reasoned
+    assert info["backend"] == "BCLNET" or info["fallback"].startswith("degenerate BCLNET")
+    with pytest.raises(ValueError, match="disagree"):
+        bclfilter.find_essential_bcl(scene["p1"], scene["p2"], scene["K"], cv2.RANSAC,
+                                     refine="prosac", model=model)
+
+
+def test_distortion_is_undone(scene, model):
+    K, p1, p2 = scene["K"], scene["p1"], scene["p2"]
+    d1 = np.array([-0.12, 0.03, 0.001, -0.0005, 0.0])
+    d2 = np.array([0.08, -0.02, 0.0, 0.0, 0.0])
+
+    def distort(p, d):
+        rays = np.concatenate([api._normalise(p, K, None), np.ones((len(p), 1))], axis=1)
+        return cv2.projectPoints(rays, np.zeros(3), np.zeros(3), K, d)[0].reshape(-1, 2)
+
+    q1, q2 = distort(p1, d1), distort(p2, d2)
+    assert np.abs(q1 - p1).max() > 5  # the distortion is not negligible
+    ref, ref_mask, ref_info = bclfilter.find_essential_bcl(p1, p2, K, model=model,
+                                                           return_info=True)
+    E, mask, info = bclfilter.find_essential_bcl(q1, q2, K, d1, K, d2, model=model,
+                                                 return_info=True)
+    assert info["overload"] == "distortion"
+    # undistortPoints is iterative (residual ~1e-4 px here) and the float32 network amplifies
+    # that a little: the results agree closely, not bit for bit
+    assert min(np.abs(E - ref).max(), np.abs(E + ref).max()) < 1e-3
+    assert (mask == ref_mask).mean() > 0.99
+    assert np.median(np.abs(info["probabilities"] - ref_info["probabilities"])) < 1e-4
+    # ignoring the distortion gives a different answer
+    E_raw, _ = bclfilter.find_essential_bcl(q1, q2, K, model=model)
+    assert min(np.abs(E_raw - ref).max(), np.abs(E_raw + ref).max()) > 1e-2
+
+
+def test_two_cameras_threshold_uses_the_mean_focal(scene, model):
+    K2 = scene["K"].copy()
+    K2[0, 0] = K2[1, 1] = 1100.0
+    p2 = np.concatenate([api._normalise(scene["p2"], scene["K"], None),
+                         np.ones((len(scene["p2"]), 1))], axis=1) @ K2.T
+    *_, info = bclfilter.find_essential_bcl(scene["p1"], p2[:, :2], scene["K"],
+                                            cameraMatrix2=K2, threshold=2.0, model=model,
+                                            return_info=True)
+    assert info["focal_mean"] == pytest.approx((700 + 700 + 1100 + 1100) / 4)
+    assert info["threshold_normalized"] == pytest.approx(2.0 / 900)
+
+
+# ---------------------------------------------------------------------------------- fallback
+
+
+def test_no_weights_falls_back_with_a_warning(scene, monkeypatch, tmp_path):
+    monkeypatch.setenv("BCLFILTER_WEIGHTS", str(tmp_path / "missing.pt"))
+    monkeypatch.setattr(api, "_DEFAULT_FILTERS", {})
+    with pytest.warns(BCLFilterWarning, match="no trained BCLNet weights"):
+        E, mask, info = bclfilter.find_essential_bcl(scene["p1"], scene["p2"], scene["K"],
+                                                     return_info=True)
+    assert info["backend"] == "USAC_MAGSAC"
+    assert "missing.pt" in info["fallback"] and "USAC_MAGSAC" in info["fallback"]
+    assert info["kept"].size == 0 and E.shape == (3, 3)
+    assert mask[scene["gt"]].mean() > 0.5 and mask[~scene["gt"]].mean() < 0.1
+
+
+def test_an_explicit_missing_weights_file_raises(tmp_path):
+    with pytest.raises(bclfilter.WeightsError, match="not found"):
+        BCLFilter(weights=tmp_path / "nope.pt")
+
+
+def test_few_points_fall_back_below_the_network_minimum(scene, model):
+    *_, info = bclfilter.find_essential_bcl(scene["p1"][:12], scene["p2"][:12], scene["K"],
+                                            model=model, return_info=True)
+    assert info["fallback"].startswith("too few correspondences for BCLNet: N=12 < 32")
+
+
+def test_no_model_found_at_all_warns_and_returns_none(model):
+    p = np.tile([[100.0, 200.0]], (40, 1))  # one point repeated: no geometry at all
+    with pytest.warns(BCLFilterWarning, match="no essential matrix found"):
+        E, mask, info = bclfilter.find_essential_bcl(p, p.copy(), K0, model=model,
+                                                     return_info=True)
+    assert E is None and mask.shape == (40, 1) and mask.dtype == np.uint8 and mask.sum() == 0
+    assert "the fallback failed too" in info["fallback"]
+
+
+# ---------------------------------------------------------------------------------- bad input
+
+GOOD = np.random.default_rng(1).uniform(0, 500, (40, 2))
+K0 = np.array([[500.0, 0, 250], [0, 500, 250], [0, 0, 1]])
+
+
+@pytest.mark.parametrize("args,kw,exc,msg", [
+    ((np.zeros((0, 2)), np.zeros((0, 2)), K0), {}, ValueError, "at least 5 .* got 0"),
+    ((GOOD, GOOD[:30], K0), {}, ValueError, "same number of points, got 40 and 30"),
+    ((GOOD[:4], GOOD[:4], K0), {}, ValueError, "at least 5 correspondences, got 4"),
+    ((np.where(np.arange(80).reshape(40, 2) == 7, np.nan, GOOD), GOOD, K0), {}, ValueError,
+     "1 of 40 points are NaN or inf .first at index 3"),
+    ((GOOD, GOOD * np.inf, K0), {}, ValueError, "points2 must be finite"),
+    ((GOOD.astype(str), GOOD, K0), {}, TypeError, "real numbers .* got dtype <U"),
+    (("points", GOOD, K0), {}, TypeError, "got str"),
+    ((GOOD.astype(complex), GOOD, K0), {}, TypeError, "dtype complex128"),
+    ((GOOD > 3, GOOD, K0), {}, TypeError, "dtype bool"),
+    ((np.zeros((40, 3)), GOOD, K0), {}, ValueError, r"\(N, 2\) or \(N, 1, 2\), got \(40, 3\)"),
+    ((GOOD, GOOD, np.zeros((3, 3))), {}, ValueError, "singular"),
+    ((GOOD, GOOD, np.eye(3)[:2]), {}, ValueError, r"shape \(3, 3\), got \(2, 3\)"),
+    ((GOOD, GOOD, K0 * np.nan), {}, ValueError, "cameraMatrix must be finite"),
+    ((GOOD, GOOD, K0), {"threshold": -1.0}, ValueError, "threshold must be positive"),
+    ((GOOD, GOOD, K0), {"prob": 1.5}, ValueError, r"prob must be in \(0, 1\)"),
+    ((GOOD, GOOD, K0), {"maxIters": 10.5}, ValueError, "whole number"),
+    ((GOOD, GOOD, K0, 99), {}, ValueError, "method must be one of the OpenCV flags"),
+    ((GOOD, GOOD, K0, "foo"), {}, ValueError, "must name a backend"),
+    ((GOOD, GOOD, K0), {"refine": 3.5}, TypeError, "refine must be an OpenCV flag"),
+    ((GOOD, GOOD, K0, None, K0, np.zeros(3)), {}, ValueError, "got 3"),
+    ((GOOD, GOOD, K0, K0, None, None), {"params": "x"}, TypeError, "cv2.UsacParams, got str"),
+    ((GOOD, GOOD, K0, cv2.RANSAC, 0.9, 1.0, 100, None, 1, 2), {}, TypeError,
+     "too many positional arguments"),
+    ((GOOD, GOOD, K0), {"thresh": 2.0}, TypeError, "unexpected keyword argument 'thresh'"),
+    ((GOOD, GOOD), {"focal": 500, "pp": (1, 2, 3)}, ValueError, "pp must be a finite"),
+    ((GOOD, GOOD), {"cameraMatrix2": K0}, ValueError, "cameraMatrix2 needs cameraMatrix"),
+])
+def test_bad_input_raises_with_expected_and_actual(model, args, kw, exc, msg):
+    with pytest.raises(exc, match=msg):
+        bclfilter.find_essential_bcl(*args, model=model, **kw)
+
+
+def test_ragged_list_is_a_value_error(model):
+    with pytest.raises(ValueError, match="ragged"):
+        bclfilter.find_essential_bcl([[1, 2], [3]] * 5, GOOD[:10], K0, model=model)
+
+
+def test_model_checks():
+    torch.manual_seed(0)
+    with pytest.raises(ValueError, match="training mode"):
+        BCLFilter(BCLNet(BCLNetConfig()).train())
+    with pytest.raises(TypeError, match="must be a bclfilter BCLNet"):
+        BCLFilter(torch.nn.Linear(2, 2))
+
+
+# ---------------------------------------------------------------------------------- filter_matches
+
+
+@pytest.fixture(scope="module")
+def keypoints(scene):
+    """Keypoints with distractors, shuffled in image 2, and the true index pairs."""
+    rng = np.random.default_rng(3)
+    n = len(scene["p1"])
+    kp1 = np.vstack([scene["p1"], rng.uniform(0, 600, (30, 2))])
+    perm = rng.permutation(n + 20)
+    kp2 = np.empty((n + 20, 2))
+    kp2[perm] = np.vstack([scene["p2"], rng.uniform(0, 600, (20, 2))])
+    pairs = np.stack([np.arange(n), perm[:n]], axis=1)
+    return kp1, kp2, pairs
+
+
+def test_filter_matches_keeps_the_types(scene, model, keypoints):
+    kp1, kp2, pairs = keypoints
+    K = scene["K"]
+    ref_E, ref_mask = bclfilter.find_essential_bcl(kp1[pairs[:, 0]], kp2[pairs[:, 1]], K,
+                                                   model=model)
+    keep = ref_mask.ravel() > 0
+    # (M, 2) index arrays, int64 and int32
+    for dt in (np.int64, np.int32):
+        kept, info = bclfilter.filter_matches(kp1, kp2, pairs.astype(dt), K, K, model=model,
+                                              return_info=True)
+        assert isinstance(kept, np.ndarray) and kept.dtype == dt
+        np.testing.assert_array_equal(kept, pairs[keep])
+        np.testing.assert_array_equal(info["mask"], keep)
+        np.testing.assert_allclose(info["E"], ref_E, atol=1e-9)
+    # cv2.KeyPoint + cv2.DMatch lists
+    k1 = [cv2.KeyPoint(float(x), float(y), 3.0) for x, y in kp1]
+    k2 = [cv2.KeyPoint(float(x), float(y), 3.0) for x, y in kp2]
+    dm = [cv2.DMatch(int(a), int(b), 0.5) for a, b in pairs]
+    kept = bclfilter.filter_matches(k1, k2, dm, K, K, model=model)
+    assert isinstance(kept, list) and all(isinstance(m, cv2.DMatch) for m in kept)
+    assert [m for m, k in zip(dm, keep) if k] == kept  # the same objects, in order
+    # knnMatch lists of lists (first of each is used; empty lists dropped)
+    knn = [[m, cv2.DMatch(m.queryIdx, 0, 9.0)] for m in dm]
+    knn.insert(5, [])
+    kept = bclfilter.filter_matches(kp1, k2, knn, K, model=model)
+    assert isinstance(kept, list) and all(isinstance(m, list) for m in kept)
+    assert [m[0] for m in kept] == [m for m, k in zip(dm, keep) if k]
+
+
+def test_filter_matches_small_inputs_are_empty_results(scene, model, keypoints):
+    kp1, kp2, pairs = keypoints
+    for m in (np.zeros((0, 2), np.int64), pairs[:3]):
+        kept, info = bclfilter.filter_matches(kp1, kp2, m, scene["K"], model=model,
+                                              return_info=True)
+        assert kept.shape == (0, 2) and kept.dtype == np.int64
+        assert info["fallback"].startswith(f"fewer than 5 matches ({len(m)})")
+    kept = bclfilter.filter_matches(kp1, kp2, [], scene["K"], model=model)
+    assert kept == []
+
+
+def test_filter_matches_bad_input(scene, model, keypoints):
+    kp1, kp2, pairs = keypoints
+    K = scene["K"]
+    bad = pairs.copy()
+    bad[7, 1] = len(kp2)
+    with pytest.raises(ValueError, match=rf"match 7 indexes kp2 \(trainIdx\) at {len(kp2)}, "
+                                         rf"outside \[0, {len(kp2)}\)"):
+        bclfilter.filter_matches(kp1, kp2, bad, K, model=model)
+    with pytest.raises(ValueError, match="indexes kp1"):
+        bclfilter.filter_matches(kp1, kp2, pairs - 1, K, model=model)
+    with pytest.raises(TypeError, match="must be integers, got dtype float64"):
+        bclfilter.filter_matches(kp1, kp2, pairs.astype(float), K, model=model)
+    with pytest.raises(ValueError, match=r"shape \(M, 2\), got \(10, 3\)"):
+        bclfilter.filter_matches(kp1, kp2, np.zeros((10, 3), int), K, model=model)
+    with pytest.raises(TypeError, match="matches\\[1\\] is int"):
+        bclfilter.filter_matches(kp1, kp2, [cv2.DMatch(0, 0, 1.0), 3], K, model=model)
+    with pytest.raises(TypeError, match="got dict"):
+        bclfilter.filter_matches(kp1, kp2, {}, K, model=model)
+    with pytest.raises(TypeError, match="mixes cv2.KeyPoint"):
+        bclfilter.filter_matches([cv2.KeyPoint(1, 1, 1), (2, 2)], kp2, pairs[:1], K,
+                                 model=model)
+    with pytest.raises(ValueError, match="singular"):
+        bclfilter.filter_matches(kp1, kp2, pairs, K, np.ones((3, 3)), model=model)
+
+
+# ---------------------------------------------------------------------------------- BCLFilter
+
+
+def test_bclfilter_batch_equals_per_pair(scene, keypoints):
+    torch.manual_seed(2)
+    filt = BCLFilter(BCLNet(BCLNetConfig()).eval().double())
+    p1, p2, K = scene["p1"], scene["p2"], scene["K"]
+    pairs = [(p1, p2, K), (p1[:150], p2[:150], K, K), (p1[40:], p2[40:], K), (p1[:9], p2[:9], K)]
+    batch = filt.find_essential_batch(pairs, return_info=True)
+    for pair, (E, mask, info) in zip(pairs, batch):
+        E1, mask1, info1 = filt(*pair, return_info=True)
+        np.testing.assert_allclose(E, E1, atol=1e-9)
+        np.testing.assert_array_equal(mask, mask1)
+        assert info["backend"] == info1["backend"] and info["fallback"] == info1["fallback"]
+    kp1, kp2, idx = keypoints
+    items = [(kp1, kp2, idx, K), (kp1, kp2, idx[::2], K, K)]
+    for item, got in zip(items, filt.filter_matches_batch(items)):
+        np.testing.assert_array_equal(got, filt.filter_matches(*item))
+
+
+def test_bclfilter_repr_and_attributes(model):
+    filt = BCLFilter(model)
+    assert filt.model is model and filt.device == torch.device("cpu")
+    assert "given model" in repr(filt)
+
+
+def test_warning_points_at_the_caller(scene, monkeypatch, tmp_path):
+    monkeypatch.setenv("BCLFILTER_WEIGHTS", str(tmp_path / "missing.pt"))
+    monkeypatch.setattr(api, "_DEFAULT_FILTERS", {})
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        bclfilter.filter_matches(scene["p1"], scene["p2"], np.tile(np.arange(240), (2, 1)).T,
+                                 scene["K"])
+    assert caught and caught[0].filename == __file__
+
+
+# ---------------------------------------------------------------------------------- intrinsics
+
+
+def test_intrinsics_from_image_size():
+    K = bclfilter.intrinsics_from_image_size(640, 480)
+    np.testing.assert_allclose(K, [[768, 0, 319.5], [0, 768, 239.5], [0, 0, 1]])
+    K = bclfilter.intrinsics_from_image_size(1000, 800, fov_deg=90)
+    assert K[0, 0] == pytest.approx(500.0) and K[1, 1] == pytest.approx(500.0)
+    with pytest.raises(ValueError, match="width must be positive"):
+        bclfilter.intrinsics_from_image_size(0, 480)
+    with pytest.raises(ValueError, match=r"fov_deg must lie in \(0, 180\)"):
+        bclfilter.intrinsics_from_image_size(640, 480, fov_deg=200)
