@@ -144,7 +144,8 @@ def _demo(args: argparse.Namespace) -> int:
     from .api import BCLFilterWarning
     from .geometry import rotation_error_deg, translation_error_deg
 
-    torch.set_num_threads(args.threads)
+    if args.threads:
+        torch.set_num_threads(args.threads)
     img1 = _read_image(ASSETS / "leuvenA.jpg")
     img2 = _read_image(ASSETS / "leuvenB.jpg")
     K = np.loadtxt(ASSETS / "K.txt").reshape(3, 3)
@@ -271,7 +272,8 @@ def _match(args: argparse.Namespace) -> int:
 
     from .api import BCLFilterWarning
 
-    torch.set_num_threads(args.threads)
+    if args.threads:
+        torch.set_num_threads(args.threads)
     img1, img2 = _read_image(args.image1), _read_image(args.image2)
     K1, K2, source = _intrinsics(args, img1, img2)
     if args.npz:
@@ -327,8 +329,10 @@ def _match(args: argparse.Namespace) -> int:
 
 
 def _bench(argv: list[str]) -> int:
+    import importlib
+
     try:
-        from . import bench
+        bench = importlib.import_module(f"{__package__}.bench")
     except ModuleNotFoundError as exc:
         if exc.name != f"{__package__}.bench":
             raise
@@ -359,7 +363,8 @@ def _network_flags(p: argparse.ArgumentParser) -> None:
                         "nearest-neighbour SIFT matches with ~15%% inliers)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default=None, help="torch device for the network")
-    p.add_argument("--threads", type=int, default=2, help="torch CPU threads")
+    p.add_argument("--threads", type=int, default=None,
+                   help="torch CPU threads (default: torch's own choice)")
     p.add_argument("--n-features", type=int, default=2000)
 
 
