@@ -14,12 +14,13 @@ Suites
     buckets balanced. Note that the protocol's labels (``ys < 1e-4``) count more inliers than
     the construction does (near-miss outliers sliding along the epipolar line fall inside the
     label band): the 5 % bucket has about 10 % label inliers. Both ratios are kept per pair.
-    Generation: about 0.01 s per pair (about 4 s for the suite).
+    Generation: about 0.006 CPU-seconds per pair (3.4 s wall for the suite on a busy machine).
 ``rendered-v1``
     :mod:`bclfilter.data.rendered` (``RenderConfig()``, 640 x 480, SIFT 2000, NN matching without
     ratio test), 200 pairs from seed 52001, bucketed by their actual label inlier ratio:
-    ``<7.5%``, ``7.5-15%``, ``15-30%``, ``>=30%``. Generation: about 0.3-0.6 s per pair on one
-    core (1-2 minutes for the suite, once: it is cached).
+    ``<7.5%``, ``7.5-15%``, ``15-30%``, ``>=30%`` (17 / 45 / 106 / 32 pairs with OpenCV 5.1).
+    Generation: about 0.45 CPU-seconds per pair on one core (measured 0.44: about 90 CPU-seconds
+    for the suite; 3 minutes of wall time on a busy 2-core machine), once: it is cached.
 ``synthetic-tiny``, ``rendered-tiny``
     Small variants for tests and smoke runs (3 pairs per bucket with ``N = 256``; 4 rendered
     pairs at 320 x 240 with 500 SIFT features).
