@@ -50,7 +50,7 @@ import torch
 
 from .estimators import EssentialEstimate
 from .model import BCLNet
-from .pipeline import PipelineResult, estimate_normalized_batch
+from .pipeline import CANDIDATES, PipelineResult, estimate_normalized_batch
 from .weights import WeightsError, default_weights_path, load_model
 
 __all__ = ["BCLFilter", "BCLFilterWarning", "filter_matches", "find_essential_bcl",
@@ -314,7 +314,7 @@ class BCLFilter:
         refine: default refinement: ``"method"`` (the backend ``method`` names, USAC_MAGSAC
             unless told), ``None`` (network only), or a backend name.
         candidates: which points the refinement sees (``bclfilter.pipeline``): ``"auto"``,
-            ``"verified"``, ``"kept"``, ``"all"``.
+            ``"kept"``, ``"verified"``, ``"union"``, ``"all"``.
         batch_size: most pairs per network forward in ``*_batch`` calls.
 
     Attributes:
@@ -325,9 +325,8 @@ class BCLFilter:
     def __init__(self, model: BCLNet | None = None, *, weights: str | os.PathLike | None = None,
                  device: str | torch.device | None = None, refine="method",
                  candidates: str = "auto", batch_size: int = 16):
-        if candidates not in ("auto", "verified", "kept", "all"):
-            raise ValueError(f"candidates must be 'auto', 'verified', 'kept' or 'all', got "
-                             f"{candidates!r}")
+        if candidates not in CANDIDATES:
+            raise ValueError(f"candidates must be one of {CANDIDATES}, got {candidates!r}")
         _resolve_refine(_UNSET, refine)
         self.refine = refine
         self.candidates = candidates

@@ -21,11 +21,15 @@ Rules (the same in every path, so the mask always agrees with the returned E):
   unit Frobenius norm), so ``cv2.recoverPose`` and ``cv2.decomposeEssentialMat`` accept it.
 * **Refinement** (``refine="USAC_MAGSAC"`` etc., any name of ``bclfilter.estimators.BACKENDS``
   or an object with the backend interface): the network prunes, then the robust estimator
-  runs on the candidates: by default (``candidates="auto"``) the points BCLNet's own full-size
-  verification accepts (``probabilities > 0.5``, i.e. symmetric epipolar distance under
-  ``E_hat`` below the network's ``1e-4``: the paper's RANSAC post-processing), or, when fewer
-  than ``MIN_CANDIDATES`` of those exist, the ``N/4`` points the network kept for its
-  eight-point. ``USAC_PROSAC`` instead samples ALL points in order of decreasing probability.
+  runs on the candidates; by default (``candidates="auto"``) on the ``N/4`` points the network
+  kept for its eight-point (``"kept"``), while ``USAC_PROSAC`` samples ALL points in order of
+  decreasing probability. The paper's RANSAC post-processing, the points BCLNet's own
+  verification accepts (``probabilities > 0.5``: symmetric epipolar distance under ``E_hat``
+  below ``1e-4``), is ``candidates="verified"``. Measured with
+  ``examples/compare_baselines.py --pairs 40 --n 1000 --max-iters 2000 --seed 7`` on an EARLY
+  training checkpoint (step 100): mAP5 0.575 (kept), 0.450 (verified), 0.500 (union of the
+  two), 0.600 (PROSAC, all points ordered), against 0.525 for USAC_MAGSAC alone; the kept set
+  does not depend on ``E_hat`` being right. Re-measure with trained weights.
 * **Fallback.** USAC_MAGSAC on all points when the network cannot run (no model, ``N`` below
   ``model.config.min_correspondences``) or its result is degenerate (``E`` missing or
   non-finite, or fewer than ``MIN_INLIERS`` verified inliers). ``fallback`` says why; it is
@@ -48,7 +52,7 @@ from .estimators import EssentialBackend, EssentialEstimate, get_backend
 from .geometry import sampson_distance
 from .model import BCLNet
 
-__all__ = ["FALLBACK_BACKEND", "MIN_CANDIDATES", "MIN_INLIERS", "PipelineResult",
+__all__ = ["CANDIDATES", "FALLBACK_BACKEND", "MIN_CANDIDATES", "MIN_INLIERS", "PipelineResult",
            "PixelFrameBackend",
            "essential_projection", "estimate_normalized", "estimate_normalized_batch",
            "verify"]
@@ -57,6 +61,8 @@ __all__ = ["FALLBACK_BACKEND", "MIN_CANDIDATES", "MIN_INLIERS", "PipelineResult"
 MIN_INLIERS = 5
 #: Fewest candidates handed to a refinement backend before the network's kept set is used.
 MIN_CANDIDATES = 16
+#: The choices of which points a refinement backend sees (see ``estimate_normalized``).
+CANDIDATES = ("auto", "kept", "verified", "union", "all")
 #: The estimator every fallback uses, on all points.
 FALLBACK_BACKEND = "USAC_MAGSAC"
 
@@ -242,18 +248,17 @@ def _finish(x1n, x2n, threshold, e_hat, scores, kept, network_ms, refine, focal,
         name = f"BCLNET+{backend.name}"
         mode = candidates
         if mode == "auto":
-            mode = "all" if backend.name == "USAC_PROSAC" else "verified"
-        if mode == "all":
-            cand = np.arange(n, dtype=np.int64)
-        elif mode == "kept":
+            mode = "all" if backend.name == "USAC_PROSAC" else "kept"
+        if mode == "kept":
             cand = np.sort(kept)
         elif mode == "verified":
             cand = np.flatnonzero(probabilities > 0.5)
             if len(cand) < MIN_CANDIDATES:
                 cand = np.sort(kept)
-        else:
-            raise ValueError(f"candidates must be 'auto', 'verified', 'kept' or 'all', "
-                             f"got {candidates!r}")
+        elif mode == "union":
+            cand = np.union1d(kept, np.flatnonzero(probabilities > 0.5))
+        else:  # "all"
+            cand = np.arange(n, dtype=np.int64)
         # PROSAC samples the best-ranked first: order the candidates by probability (stable).
         order = np.argsort(-probabilities[cand], kind="stable")
         est = backend.estimate(x1n[cand], x2n[cand], threshold, prob=prob, max_iters=max_iters,
@@ -331,6 +336,8 @@ def estimate_normalized_batch(model: BCLNet | None, pairs: Sequence[tuple[np.nda
         raise ValueError(f"expected one focal length or {len(pairs)} (one per pair), got "
                          f"{len(focals)}")
     _backend(refine)  # an unknown name fails before any work
+    if candidates not in CANDIDATES:
+        raise ValueError(f"candidates must be one of {CANDIDATES}, got {candidates!r}")
     results: list[PipelineResult | None] = [None] * len(pairs)
     groups: dict[int, list[int]] = {}
     for i, (a, _) in enumerate(pairs):
@@ -383,9 +390,10 @@ def estimate_normalized(model: BCLNet | None, x1n: np.ndarray, x2n: np.ndarray,
         threshold: inlier threshold in normalised units (pixels / focal length).
         refine: ``None`` (network only), a backend name (``bclfilter.estimators.BACKENDS``)
             or a backend object.
-        candidates: which points the refinement sees: ``"auto"`` (PROSAC: all, ordered;
-            others: ``"verified"``), ``"verified"`` (probability > 0.5, else the kept set),
-            ``"kept"`` (the network's N/4), ``"all"``.
+        candidates: which points the refinement sees: ``"auto"`` (PROSAC: ``"all"``;
+            others: ``"kept"``), ``"kept"`` (the network's N/4), ``"verified"`` (probability
+            > 0.5, or the kept set when fewer than ``MIN_CANDIDATES``), ``"union"`` (kept or
+            verified), ``"all"``. PROSAC always samples in order of probability.
         prob, max_iters: passed to the refinement and the fallback.
         device: where the network runs; must be the model's device (default).
         focal: the (mean) focal length in pixels the points were normalised with. When given,

@@ -31,6 +31,7 @@ NETWORK_METHODS = {  # label: (refine, candidates)
     "BCLNet only": (None, "auto"),
     "BCLNet+MAGSAC (verified)": ("USAC_MAGSAC", "verified"),
     "BCLNet+MAGSAC (kept N/4)": ("USAC_MAGSAC", "kept"),
+    "BCLNet+MAGSAC (union)": ("USAC_MAGSAC", "union"),
     "BCLNet+PROSAC (ordered)": ("USAC_PROSAC", "all"),
 }
 

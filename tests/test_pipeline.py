@@ -98,15 +98,16 @@ def test_network_only_path_with_a_good_network():
 
 
 @pytest.mark.parametrize("refine,candidates,expect", [
-    ("USAC_MAGSAC", "auto", "verified"), ("USAC_MAGSAC", "kept", "kept"),
-    ("USAC_PROSAC", "auto", "all"), ("RANSAC", "all", "all")])
+    ("USAC_MAGSAC", "auto", "kept"), ("USAC_MAGSAC", "verified", "verified"),
+    ("USAC_MAGSAC", "union", "union"), ("USAC_PROSAC", "auto", "all"), ("RANSAC", "all", "all")])
 def test_refinement_candidates(refine, candidates, expect):
     p, x1, x2, th, f = _pair(4)
     net = OracleNet(p.E)
     r = estimate_normalized(net, x1, x2, th, refine=refine, candidates=candidates, focal=f)
     assert r.fallback is None and r.backend == f"BCLNET+{refine}"
     want = {"verified": np.flatnonzero(r.probabilities > 0.5), "kept": np.sort(r.kept),
-            "all": np.arange(len(x1))}[expect]
+            "all": np.arange(len(x1)),
+            "union": np.union1d(r.kept, np.flatnonzero(r.probabilities > 0.5))}[expect]
     np.testing.assert_array_equal(r.candidates, want)
     assert r.inliers[p.is_inlier].mean() > 0.8
 
@@ -115,7 +116,8 @@ def test_too_few_verified_candidates_use_the_kept_set():
     p, x1, x2, th, f = _pair(5)
     E_wrong = essential_projection(np.random.default_rng(0).normal(size=(3, 3)))
     net = OracleNet(E_wrong)
-    r = estimate_normalized(net, x1, x2, th, refine="USAC_MAGSAC", focal=f)
+    r = estimate_normalized(net, x1, x2, th, refine="USAC_MAGSAC", candidates="verified",
+                            focal=f)
     assert 0 < (r.probabilities > 0.5).sum() < MIN_CANDIDATES  # the case under test
     assert r.fallback is None
     np.testing.assert_array_equal(r.candidates, np.sort(r.kept))
