@@ -15,12 +15,13 @@ Decisions (the OpenCV documentation is silent on a learned filter, so these are 
   two-camera overload). A point is an inlier iff its squared Sampson distance in normalised
   coordinates is ``<= (threshold / f) ** 2``, over ALL input points, whichever estimator
   produced ``E`` (see ``bclfilter.pipeline``).
-* ``method`` picks the robust estimator that refines the network's estimate on the points the
-  network accepts: ``cv2.USAC_MAGSAC`` (default), ``cv2.RANSAC``, ``cv2.LMEDS``, the other
+* ``method`` picks the robust estimator that runs after the network, on the ``N/4`` points
+  the network keeps: ``cv2.USAC_MAGSAC`` (default), ``cv2.RANSAC``, ``cv2.LMEDS``, the other
   ``cv2.USAC_*`` flags; ``cv2.USAC_PROSAC`` samples all points in the order of BCLNet's
-  inlier probabilities. ``refine=None`` is the paper's network-only path (E from the
-  network's weighted eight-point); ``refine="poselib"`` etc. names a backend directly and
-  must agree with ``method`` if both are given.
+  inlier probabilities. OpenCV estimators run in a pixel-scaled frame (``f * x``, ``K =
+  diag(f, f, 1)``), where OpenCV 5's USAC behaves as on pixel input. ``refine=None`` is the
+  paper's network-only path (E from the network's weighted eight-point); ``refine="poselib"``
+  etc. names a backend directly and must agree with ``method`` if both are given.
 * Without trained weights (none shipped, ``$BCLFILTER_WEIGHTS`` unset) every call warns once
   and falls back to USAC_MAGSAC on all points; ``info["fallback"]`` says why. The same
   fallback covers fewer than ``model.config.min_correspondences`` (32) points and a
@@ -339,7 +340,7 @@ class BCLFilter:
                 raise ValueError("model is in training mode (BatchNorm would use batch "
                                  "statistics); call model.eval() first")
             if device is not None:
-                model = model.to(device)
+                model = model.to(device)  # in place, as nn.Module.to does
             self.model, self.weights = model, "given model"
         elif weights is not None:
             self.model, self.weights = load_model(weights, device=device), str(weights)
@@ -432,19 +433,22 @@ class BCLFilter:
     def find_essential_batch(self, pairs: Sequence[tuple], *, distCoeffs1=None,
                              distCoeffs2=None, method=_UNSET, threshold: float = 1.0,
                              prob: float = 0.999, maxIters: int = 1000, refine=_UNSET,
-                             return_info: bool = False, _mask=None, _params=None) -> list:
+                             return_info: bool = False) -> list:
         """``find_essential`` for many pairs; the network runs once per group of equal ``N``.
 
         Args:
             pairs: ``[(points1, points2, K1), ...]`` or ``[(points1, points2, K1, K2), ...]``.
             the rest: as ``find_essential``, the same for every pair.
         Returns:
-            One ``(E, mask)`` (or ``(E, mask, info)``) per pair, equal to the per-pair call's.
+            One ``(E, mask)`` (or ``(E, mask, info)``) per pair, equal to the per-pair call's
+            (up to float32 rounding of batched kernels, see ``bclfilter.pipeline``).
         """
-        if _params is not None:
-            chosen = _params
-        else:
-            chosen = _resolve_refine(method, self.refine if refine is _UNSET else refine)
+        chosen = _resolve_refine(method, self.refine if refine is _UNSET else refine)
+        return self._estimate(pairs, distCoeffs1, distCoeffs2, chosen, threshold, prob, maxIters,
+                              return_info)
+
+    def _estimate(self, pairs, distCoeffs1, distCoeffs2, chosen, threshold, prob, maxIters,
+                  return_info, _mask=None) -> list:
         prob = _positive("prob", prob, below_one=True)
         max_iters = _positive("maxIters", maxIters, integer=True)
         prepared = []
@@ -715,6 +719,7 @@ def find_essential_bcl(points1, points2, *args, refine="method", model: BCLNet |
     filt = _filter_for(model, device)
     common = dict(threshold=a.get("threshold", 1.0), prob=a.get("prob", 0.999),
                   maxIters=a.get("maxIters", 1000), return_info=True, _mask=a.get("mask"))
+    method = a.get("method", _UNSET)
     if overload is _ov_usac:
         params = a["params"]
         if not isinstance(params, cv2.UsacParams):
@@ -727,12 +732,8 @@ def find_essential_bcl(points1, points2, *args, refine="method", model: BCLNet |
         common.update(threshold=params.threshold, prob=params.confidence,
                       maxIters=params.maxIterations)
         pair = (points1, points2, a["cameraMatrix1"], a["cameraMatrix2"])
-        res = filt.find_essential_batch([pair], distCoeffs1=a["dist_coeff1"],
-                                        distCoeffs2=a["dist_coeff2"], _params=chosen,
-                                        **common)[0]
-        name = "usac_params"
+        dists, name = (a["dist_coeff1"], a["dist_coeff2"]), "usac_params"
     else:
-        method = a.get("method", _UNSET)
         if overload is _ov_focal:
             focal = _positive("focal", a["focal"])
             pp = _numeric_array("pp", a["pp"], "a principal point (x, y)").astype(float)
@@ -750,9 +751,8 @@ def find_essential_bcl(points1, points2, *args, refine="method", model: BCLNet |
                 if a["cameraMatrix2"] is not None:
                     raise ValueError("cameraMatrix2 needs cameraMatrix (the first camera) too")
             pair, d1, d2, name = (points1, points2, K1, a["cameraMatrix2"]), None, None, "camera"
-        res = filt.find_essential_batch([pair], distCoeffs1=d1, distCoeffs2=d2, method=method,
-                                        refine=refine, **common)[0]
-    E, mask, info = res
+        chosen, dists = _resolve_refine(method, refine), (d1, d2)
+    E, mask, info = filt._estimate([pair], *dists, chosen, **common)[0]
     info["overload"] = name
     return (E, mask, info) if return_info else (E, mask)
 
