@@ -41,7 +41,6 @@ import inspect
 import math
 import numbers
 import os
-import time
 import warnings
 from typing import Any, Sequence
 
@@ -49,9 +48,8 @@ import cv2
 import numpy as np
 import torch
 
-from .estimators import EssentialEstimate
 from .model import BCLNet
-from .pipeline import CANDIDATES, PipelineResult, estimate_normalized_batch
+from .pipeline import CANDIDATES, PipelineResult, PixelFrameBackend, estimate_normalized_batch
 from .weights import WeightsError, default_weights_path, load_model
 
 __all__ = ["BCLFilter", "BCLFilterWarning", "filter_matches", "find_essential_bcl",
@@ -253,49 +251,28 @@ def intrinsics_from_image_size(width: int, height: int, fov_deg: float | None = 
     return np.array([[f, 0.0, (w - 1) / 2.0], [0.0, f, (h - 1) / 2.0], [0.0, 0.0, 1.0]])
 
 
-class _UsacParamsBackend:
+class _UsacParamsBackend(PixelFrameBackend):
     """Refinement with a caller's ``cv2.UsacParams`` (OpenCV's fourth overload) for one pair
-    whose mean focal length is ``focal``; ``params.threshold`` is replaced per call."""
+    whose mean focal length is ``focal``, in the pipeline's pixel frame; ``params.threshold``
+    is replaced per call, the other fields are used as given."""
 
     def __init__(self, params, focal: float):
         self.params = params
         self.focal = float(focal)
         self.name = "USAC_PARAMS"
 
-    def estimate(self, x1, x2, threshold, *, prob=0.999, max_iters=1000, order=None):
-        t0 = time.perf_counter()
-        n = len(x1)
+    def _samples_in_order(self) -> bool:
+        return self.params.sampler == cv2.SAMPLING_PROSAC
+
+    def _find(self, p1, p2, K, threshold_px, prob, max_iters):
         q = cv2.UsacParams()
         for key in ("confidence", "final_polisher", "final_polisher_iterations", "isParallel",
                     "loIterations", "loMethod", "loSampleSize", "maxIterations",
                     "neighborsSearch", "randomGeneratorState", "sampler", "score"):
             setattr(q, key, getattr(self.params, key))
-        perm = None
-        if order is not None and q.sampler == cv2.SAMPLING_PROSAC:
-            perm = np.asarray(order, dtype=np.int64)
-            x1, x2 = x1[perm], x2[perm]
-        # the pixel-scaled frame of bclfilter.pipeline.PixelFrameBackend (OpenCV's USAC is not
-        # scale-invariant; this frame behaves as OpenCV on pixel input)
-        f = self.focal
-        q.threshold = float(threshold) * f
-        Kf, zero = np.diag([f, f, 1.0]), np.zeros(5)
-        fail = EssentialEstimate(None, np.zeros(n, bool), self.name, False, None, 0.0)
-        try:
-            E, mask = cv2.findEssentialMat(np.ascontiguousarray(x1 * f),
-                                           np.ascontiguousarray(x2 * f), Kf, Kf, zero, zero, q)
-        except cv2.error as exc:
-            fail.error, fail.seconds = f"cv2.error: {str(exc).strip()}", time.perf_counter() - t0
-            return fail
-        if E is None or mask is None or E.shape[0] < 3 or not np.isfinite(E[:3]).all():
-            fail.error, fail.seconds = "no model found", time.perf_counter() - t0
-            return fail
-        inl = mask.reshape(-1).astype(bool)
-        if perm is not None:
-            back = np.empty_like(inl)
-            back[perm] = inl
-            inl = back
-        return EssentialEstimate(np.asarray(E[:3], np.float64), inl, self.name, True, None,
-                                 time.perf_counter() - t0)
+        q.threshold = threshold_px
+        zero = np.zeros(5)
+        return cv2.findEssentialMat(p1, p2, K, K, zero, zero, q)
 
 
 # ----------------------------------------------------------------------------------------------

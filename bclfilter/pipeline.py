@@ -151,6 +151,13 @@ class PixelFrameBackend:
         self.flag = _OPENCV_FLAGS[method]
         self.focal = float(focal)
 
+    def _samples_in_order(self) -> bool:
+        return self.name == "USAC_PROSAC"
+
+    def _find(self, p1, p2, K, threshold_px, prob, max_iters):
+        """One ``cv2.findEssentialMat`` call in the pixel frame: ``(E, mask)``."""
+        return cv2.findEssentialMat(p1, p2, K, self.flag, prob, threshold_px, int(max_iters))
+
     def estimate(self, x1, x2, threshold, *, prob=0.999, max_iters=1000, order=None):
         t0 = time.perf_counter()
         n, f = len(x1), self.focal
@@ -159,19 +166,18 @@ class PixelFrameBackend:
             fail.error = f"needs at least 5 correspondences, got {n}"
             return fail
         perm = None
-        if order is not None and self.name == "USAC_PROSAC":
+        if order is not None and self._samples_in_order():
             perm = np.asarray(order, dtype=np.int64)
             x1, x2 = x1[perm], x2[perm]
         try:
-            E, mask = cv2.findEssentialMat(np.ascontiguousarray(x1 * f),
-                                           np.ascontiguousarray(x2 * f), np.diag([f, f, 1.0]),
-                                           self.flag, prob, float(threshold) * f,
-                                           int(max_iters))
+            E, mask = self._find(np.ascontiguousarray(x1 * f), np.ascontiguousarray(x2 * f),
+                                 np.diag([f, f, 1.0]), float(threshold) * f, prob, max_iters)
         except cv2.error as exc:
             fail.error = f"cv2.error: {str(exc).strip()}"
+            fail.seconds = time.perf_counter() - t0
             return fail
         if E is None or mask is None or E.shape[0] < 3 or not np.isfinite(E[:3]).all():
-            fail.error = "no model found"
+            fail.error, fail.seconds = "no model found", time.perf_counter() - t0
             return fail
         inliers = mask.reshape(-1).astype(bool)
         if perm is not None:

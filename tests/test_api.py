@@ -79,14 +79,18 @@ def test_the_four_overloads_agree(scene, model):
     _same(ref, out)
 
 
-def test_usac_params_refinement_runs_opencv_usac(scene, model):
+@pytest.mark.parametrize("sampler", ["SAMPLING_UNIFORM", "SAMPLING_PROSAC"])
+def test_usac_params_refinement_runs_opencv_usac(scene, model, sampler):
     params = cv2.UsacParams()
-    params.threshold = 1.0
+    params.threshold, params.sampler = 1.0, getattr(cv2, sampler)
     E, mask, info = bclfilter.find_essential_bcl(scene["p1"], scene["p2"], scene["K"],
                                                  scene["K"], None, None, params, model=model,
                                                  return_info=True)
-    assert info["backend"] in ("BCLNET+USAC_PARAMS", "USAC_MAGSAC")
+    assert info["backend"] == "BCLNET+USAC_PARAMS" and info["fallback"] is None
     assert E.shape == (3, 3) and mask.shape == (len(scene["p1"]), 1)
+    x1 = api._normalise(scene["p1"], scene["K"], None)
+    x2 = api._normalise(scene["p2"], scene["K"], None)
+    np.testing.assert_array_equal(mask.ravel() > 0, verify(E, x1, x2, 1.0 / scene["f"]))
 
 
 @pytest.mark.parametrize("layout", ["n2_f64", "n12_f32", "1n2_f32", "list", "tensor"])
