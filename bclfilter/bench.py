@@ -139,9 +139,15 @@ class _Runner:
 
     # -- the methods
     def _run(self, pair, x, gt, th, t0) -> dict:
+        # OpenCV runs in the pair's pixel frame, as for a user calling it on pixel coordinates
+        # (its USAC estimators are not scale-invariant; see bclfilter.estimators).
+        focal = th and self.threshold_px / th
         if not self.spec.uses_model:
-            est = self.backend.estimate(x[:, :2], x[:, 2:], th, prob=self.prob,
-                                        max_iters=self.max_iters)
+            from .estimators import get_backend
+
+            backend = get_backend(self.spec.backend, focal=focal)
+            est = backend.estimate(x[:, :2], x[:, 2:], th, prob=self.prob,
+                                   max_iters=self.max_iters)
             if not est.ok:
                 return _failure(est.error, len(x), gt, (time.perf_counter() - t0) * 1e3)
             return self._finish(est.E, x, est.inliers, gt, pair, t0)
@@ -149,7 +155,8 @@ class _Runner:
             return self._network_only(pair, x, gt, t0)
         if self._pipeline is not None:
             res = self._pipeline(self.model, x[:, :2], x[:, 2:], th, refine=self.spec.backend,
-                                 prob=self.prob, max_iters=self.max_iters, device=self.device)
+                                 prob=self.prob, max_iters=self.max_iters, device=self.device,
+                                 focal=focal)
             return self._finish(res.E, x, np.asarray(res.inliers, bool), gt, pair, t0,
                                 fallback=res.fallback)
         return self._builtin_refine(pair, x, gt, th, t0)
@@ -218,8 +225,8 @@ class _Runner:
         cand = np.flatnonzero(res < INLIER_THRESHOLD)
         if len(cand) < 16:
             cand = np.sort(out.kept[1][0].cpu().numpy())
-        est = get_backend(self.spec.backend).estimate(x[cand, :2], x[cand, 2:], th,
-                                                      prob=self.prob, max_iters=self.max_iters)
+        est = get_backend(self.spec.backend, focal=self.threshold_px / th).estimate(
+            x[cand, :2], x[cand, 2:], th, prob=self.prob, max_iters=self.max_iters)
         if not est.ok:
             return _failure(est.error, len(x), gt, (time.perf_counter() - t0) * 1e3)
         d = symmetric_epipolar_distance(x[:, :2], x[:, 2:], est.E)

@@ -86,18 +86,38 @@ _CV_METHODS = {
 
 
 class OpenCVBackend:
-    """``cv2.findEssentialMat`` with an identity camera on normalised points.
+    """``cv2.findEssentialMat`` on normalised points.
+
+    Args:
+        method: an OpenCV method name (``_CV_METHODS``).
+        focal: when given (the mean focal length in pixels), OpenCV runs in a pixel-scaled
+            frame: ``findEssentialMat(f * x1, f * x2, diag(f, f, 1), ..., f * threshold)``.
+            That is the same geometry, but OpenCV 5's USAC estimators are not scale-invariant
+            (on 40 generated pairs USAC_MAGSAC reached acc@5deg 0.60 on normalised input with
+            ``K = I`` and 0.75 in this frame), and it is what a user calling OpenCV on pixel
+            coordinates gets. The squared Sampson distance scales by exactly ``f ** 2``, so
+            the inlier test is unchanged. Without ``focal``: ``K = I`` on normalised points.
 
     ``USAC_PROSAC`` samples in the given ``order`` (the points are re-ordered for the call and
     the mask mapped back); the other methods ignore ``order``.
     """
 
-    def __init__(self, method: str = "USAC_MAGSAC"):
+    def __init__(self, method: str = "USAC_MAGSAC", focal: float | None = None):
         if method not in _CV_METHODS:
             raise ValueError(f"unknown OpenCV method {method!r}; expected one of "
                              f"{sorted(_CV_METHODS)}")
+        if focal is not None and not (np.isfinite(focal) and focal > 0):
+            raise ValueError(f"focal must be a positive finite number of pixels, got {focal!r}")
         self.name = method
         self.flag = _CV_METHODS[method]
+        self.focal = None if focal is None else float(focal)
+
+    def _samples_in_order(self) -> bool:
+        return self.name == "USAC_PROSAC"
+
+    def _find(self, p1, p2, K, threshold, prob, max_iters):
+        """One ``cv2.findEssentialMat`` call in the chosen frame: ``(E, mask)``."""
+        return cv2.findEssentialMat(p1, p2, K, self.flag, prob, threshold, int(max_iters))
 
     def estimate(self, x1, x2, threshold, *, prob=0.999, max_iters=1000, order=None):
         x1, x2 = _check_points(x1, x2)
@@ -106,14 +126,15 @@ class OpenCVBackend:
         if n < 5:
             return _failure(self.name, n, f"needs at least 5 correspondences, got {n}", t0)
         perm = None
-        if order is not None and self.name == "USAC_PROSAC":
+        if order is not None and self._samples_in_order():
             perm = np.asarray(order, dtype=np.int64)
-            if sorted(perm.tolist()) != list(range(n)):
+            if perm.shape != (n,) or not np.array_equal(np.sort(perm), np.arange(n)):
                 raise ValueError(f"order must be a permutation of range({n})")
             x1, x2 = x1[perm], x2[perm]
+        f = self.focal or 1.0
         try:
-            E, mask = cv2.findEssentialMat(x1, x2, np.eye(3), method=self.flag, prob=prob,
-                                           threshold=float(threshold), maxIters=int(max_iters))
+            E, mask = self._find(np.ascontiguousarray(x1 * f), np.ascontiguousarray(x2 * f),
+                                 np.diag([f, f, 1.0]), float(threshold) * f, prob, max_iters)
         except cv2.error as exc:  # e.g. the 5-point polynomial solver on degenerate samples
             return _failure(self.name, n, f"cv2.error: {str(exc).strip()}", t0)
         if E is None or mask is None or E.shape[0] < 3:
@@ -172,11 +193,15 @@ class PoseLibBackend:
 BACKENDS = (*_CV_METHODS, "POSELIB")
 
 
-def get_backend(name: str) -> EssentialBackend:
-    """A backend by name: one of ``BACKENDS`` (OpenCV method names, or ``"POSELIB"``)."""
+def get_backend(name: str, focal: float | None = None) -> EssentialBackend:
+    """A backend by name: one of ``BACKENDS`` (OpenCV method names, or ``"POSELIB"``).
+
+    ``focal``: mean focal length in pixels; OpenCV backends then run in the pixel-scaled
+    frame (see :class:`OpenCVBackend`). PoseLib ignores it (its threshold is scale-aware).
+    """
     key = str(name).upper()
     if key == "POSELIB":
         return PoseLibBackend()
     if key in _CV_METHODS:
-        return OpenCVBackend(key)
+        return OpenCVBackend(key, focal=focal)
     raise ValueError(f"unknown estimator backend {name!r}; expected one of {list(BACKENDS)}")

@@ -44,11 +44,10 @@ import time
 from dataclasses import dataclass, field
 from typing import Sequence, Union
 
-import cv2
 import numpy as np
 import torch
 
-from .estimators import EssentialBackend, EssentialEstimate, get_backend
+from .estimators import EssentialBackend, OpenCVBackend, get_backend
 from .geometry import sampson_distance
 from .model import BCLNet
 
@@ -129,73 +128,19 @@ def verify(E: np.ndarray, x1n: np.ndarray, x2n: np.ndarray, threshold: float) ->
     return (d <= float(threshold) ** 2).numpy()
 
 
-_OPENCV_FLAGS = {name: getattr(cv2, name) for name in (
-    "RANSAC", "LMEDS", "USAC_DEFAULT", "USAC_MAGSAC", "USAC_PROSAC", "USAC_ACCURATE",
-    "USAC_FAST")}
-
-
-class PixelFrameBackend:
-    """An OpenCV estimator run in a pixel-scaled frame of the normalised points.
-
-    ``cv2.findEssentialMat(f * x1, f * x2, diag(f, f, 1), method, prob, f * threshold)`` is the
-    same geometry as the call on normalised points with ``K = I``, but OpenCV 5's USAC
-    estimators are not scale-invariant: on 40 generated pairs (``same_camera_prob=1``, 1 px,
-    10000 iterations) USAC_MAGSAC on normalised input with ``K = I`` reached acc@5deg 0.60,
-    on pixel input 0.72 and in this frame 0.75. So when the focal length is known the
-    pipeline runs OpenCV here. The squared Sampson distance scales by exactly ``f**2`` between
-    the frames, so the inlier test is unchanged.
-    """
+class PixelFrameBackend(OpenCVBackend):
+    """An OpenCV estimator run in the pixel-scaled frame of the normalised points (focal
+    required); see :class:`bclfilter.estimators.OpenCVBackend` for why."""
 
     def __init__(self, method: str, focal: float):
-        self.name = method
-        self.flag = _OPENCV_FLAGS[method]
-        self.focal = float(focal)
-
-    def _samples_in_order(self) -> bool:
-        return self.name == "USAC_PROSAC"
-
-    def _find(self, p1, p2, K, threshold_px, prob, max_iters):
-        """One ``cv2.findEssentialMat`` call in the pixel frame: ``(E, mask)``."""
-        return cv2.findEssentialMat(p1, p2, K, self.flag, prob, threshold_px, int(max_iters))
-
-    def estimate(self, x1, x2, threshold, *, prob=0.999, max_iters=1000, order=None):
-        t0 = time.perf_counter()
-        n, f = len(x1), self.focal
-        fail = EssentialEstimate(None, np.zeros(n, bool), self.name, False, None, 0.0)
-        if n < 5:
-            fail.error = f"needs at least 5 correspondences, got {n}"
-            return fail
-        perm = None
-        if order is not None and self._samples_in_order():
-            perm = np.asarray(order, dtype=np.int64)
-            x1, x2 = x1[perm], x2[perm]
-        try:
-            E, mask = self._find(np.ascontiguousarray(x1 * f), np.ascontiguousarray(x2 * f),
-                                 np.diag([f, f, 1.0]), float(threshold) * f, prob, max_iters)
-        except cv2.error as exc:
-            fail.error = f"cv2.error: {str(exc).strip()}"
-            fail.seconds = time.perf_counter() - t0
-            return fail
-        if E is None or mask is None or E.shape[0] < 3 or not np.isfinite(E[:3]).all():
-            fail.error, fail.seconds = "no model found", time.perf_counter() - t0
-            return fail
-        inliers = mask.reshape(-1).astype(bool)
-        if perm is not None:
-            back = np.empty_like(inliers)
-            back[perm] = inliers
-            inliers = back
-        return EssentialEstimate(np.asarray(E[:3], np.float64), inliers, self.name, True, None,
-                                 time.perf_counter() - t0)
+        super().__init__(method, focal=focal)
 
 
 def _backend(refine: Refine, focal: float | None = None) -> EssentialBackend | None:
     """The refinement backend; OpenCV methods run in the pixel frame when ``focal`` is known."""
     if refine is None or hasattr(refine, "estimate"):
         return refine
-    backend = get_backend(refine)
-    if focal is not None and backend.name in _OPENCV_FLAGS:
-        return PixelFrameBackend(backend.name, focal)
-    return backend
+    return get_backend(refine, focal=focal)
 
 
 def _ms(t0: float) -> float:
