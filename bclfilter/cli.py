@@ -4,6 +4,7 @@
                                    pair (SIFT, nearest-neighbour matches); writes demo.png
     bclfilter match IMG1 IMG2      filter the matches of two images; JSON to stdout or --json
     bclfilter bench ...            the benchmark (bclfilter.bench)
+    bclfilter bench --speed ...    the speed benchmark (benchmarks/speed.py, source checkout)
 
 Messages for people go to stderr, so ``bclfilter match ... > out.json`` stays clean JSON.
 """
@@ -328,7 +329,25 @@ def _match(args: argparse.Namespace) -> int:
 # ----------------------------------------------------------------------------------------------
 
 
+def _speed(argv: list[str]) -> int:
+    """``bclfilter bench --speed ...``: the speed benchmark ``benchmarks/speed.py`` of a source
+    checkout (it is not part of the installed package: it times the reference formulation too,
+    which only developers need)."""
+    import runpy
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "speed.py"
+    if not script.is_file():
+        _say(f"bclfilter bench --speed: {script} not found; the speed benchmark runs from a "
+             "source checkout of bclfilter (python benchmarks/speed.py --help)")
+        return 2
+    module = runpy.run_path(str(script), run_name="bclfilter_speed")
+    return int(module["main"](argv) or 0)
+
+
 def _bench(argv: list[str]) -> int:
+    if "--speed" in argv:
+        return _speed([a for a in argv if a != "--speed"])
     import importlib
 
     try:

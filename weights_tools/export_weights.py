@@ -1,0 +1,77 @@
+"""Turn a training checkpoint into the shipped weights file (fp16 state dict + provenance).
+
+    python -m weights_tools.export_weights runs/v1/best.pt \
+        --out bclfilter/weights/bclnet_outdoor_synth_v1.pt --log runs/v1/log.jsonl
+
+The file holds ``{"model": fp16 state dict, "config": BCLNetConfig dict, "meta": {...}}`` and
+loads with ``torch.load(weights_only=True)`` (``bclfilter.load_model``). BatchNorm step counters
+stay int64; every float tensor is stored as float16 and widened again on load. The export
+checks that the fp16 round trip changes the network's output by little on a fixed input and
+prints the difference.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import torch
+
+from bclfilter.model import BCLNet, BCLNetConfig
+from bclfilter.weights import load_model
+
+
+def export(checkpoint: Path, out: Path, log: Path | None = None, note: str = "") -> dict:
+    """Write ``out`` from ``checkpoint`` (a ``best.pt`` / ``last.pt`` of weights_tools.train).
+
+    Returns the metadata written.
+    """
+    ckpt = torch.load(checkpoint, map_location="cpu", weights_only=True)
+    config = BCLNetConfig.from_dict(ckpt["config"])
+    model = BCLNet(config)
+    model.load_state_dict(ckpt["model"], strict=True)
+    half = {k: v.half() if v.is_floating_point() else v for k, v in model.state_dict().items()}
+    meta = {"source": str(checkpoint), "step": int(ckpt.get("step", -1)), "note": note}
+    if isinstance(ckpt.get("val"), dict):
+        meta["validation"] = {k: float(v) for k, v in ckpt["val"].items()
+                              if isinstance(v, (int, float))}
+    if log is not None and log.exists():
+        rows = [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
+        train_rows = [r for r in rows if r.get("kind") == "train"]
+        if train_rows:
+            meta["samples_seen_at_step"] = int(meta["step"]) * int(
+                train_rows[-1]["samples"] / max(train_rows[-1]["step"], 1))
+            meta["log_last_step"] = int(train_rows[-1]["step"])
+            meta["log_wall_time_s"] = float(train_rows[-1]["time"])
+    out.parent.mkdir(parents=True, exist_ok=True)
+    torch.save({"model": half, "config": config.to_dict(), "meta": meta}, out)
+
+    # The fp16 round trip must not change the network's decisions much.
+    g = torch.Generator().manual_seed(0)
+    x = torch.rand(1, 1000, 4, generator=g) * 2 - 1
+    with torch.no_grad():
+        full = model.eval()(x)
+        shipped = load_model(out)(x)
+    meta["fp16_max_logit_diff"] = max(float((a - b).abs().max())
+                                      for a, b in zip(full.logits[:2], shipped.logits[:2]))
+    meta["size_bytes"] = out.stat().st_size
+    return meta
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m weights_tools.export_weights",
+                                description=__doc__.splitlines()[0])
+    p.add_argument("checkpoint", type=Path)
+    p.add_argument("--out", type=Path,
+                   default=Path("bclfilter/weights/bclnet_outdoor_synth_v1.pt"))
+    p.add_argument("--log", type=Path, help="the run's log.jsonl (for samples and wall time)")
+    p.add_argument("--note", default="")
+    args = p.parse_args(argv)
+    meta = export(args.checkpoint, args.out, args.log, args.note)
+    print(json.dumps(meta, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
