@@ -22,3 +22,10 @@ def shared_reference():
     if not (ref / "official_forward_vectors.pt").exists():
         pytest.skip(f"reference files not found under {ref}")
     return ref
+
+
+@pytest.fixture
+def shared_reference_or_none():
+    """The reference folder when present, else None (for tests with a fallback)."""
+    ref = SHARED / "reference"
+    return ref if (ref / "official_forward_vectors.pt").exists() else None

@@ -28,11 +28,13 @@ def _random_bn_stats(model):
 
 
 @pytest.fixture
-def model(shared_reference):
-    """The official-layout random checkpoint when ../shared is present, else seeded weights."""
-    path = shared_reference / "official_layout_random_checkpoint.pth"
+def model(shared_reference_or_none):
+    """The official-layout random checkpoint when ../shared is present, else seeded weights
+    with random BatchNorm statistics."""
+    ref = shared_reference_or_none
+    path = ref / "official_layout_random_checkpoint.pth" if ref is not None else None
     m = BCLNet(BCLNetConfig())
-    if path.exists():
+    if path is not None and path.exists():
         ckpt = torch.load(path, map_location="cpu", weights_only=True)
         m.load_state_dict(from_official(m, ckpt["state_dict"]), strict=True)
     else:
