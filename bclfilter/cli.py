@@ -201,9 +201,13 @@ def _demo(args: argparse.Namespace) -> int:
     if args.out:
         from .viz import draw_comparison
 
-        draw_comparison(img1, img2, p1, p2, {label: m_b, "cv2 USAC_MAGSAC": m_c}, out=args.out,
-                        suptitle=f"leuven, {len(p1)} SIFT matches, threshold "
-                                 f"{args.threshold} px")
+        try:
+            draw_comparison(img1, img2, p1, p2, {label: m_b, "cv2 USAC_MAGSAC": m_c},
+                            out=args.out, suptitle=f"leuven, {len(p1)} SIFT matches, "
+                                                   f"threshold {args.threshold} px")
+        except ImportError as exc:  # matplotlib is the optional 'viz' extra
+            print(f"picture: not written ({exc})")
+            return 0
         print(f"picture: {args.out}")
     return 0
 

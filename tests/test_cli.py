@@ -120,3 +120,17 @@ def test_console_entry_help():
     assert out.returncode == 0
     for sub in ("demo", "match", "bench"):
         assert sub in out.stdout
+
+
+def test_demo_without_matplotlib_reports_the_missing_picture(capsys, tmp_path, monkeypatch):
+    import bclfilter.viz as viz
+
+    def missing():
+        raise ImportError("bclfilter.viz needs matplotlib")
+
+    monkeypatch.setattr(viz, "_matplotlib", missing)
+    out = tmp_path / "demo.png"
+    assert cli.main(["demo", "--out", str(out), "--n-features", "400", "--max-iters", "500",
+                     "--threads", "1"]) == 0
+    assert "picture: not written (bclfilter.viz needs matplotlib)" in capsys.readouterr().out
+    assert not out.exists()
