@@ -111,7 +111,7 @@ class _Runner:
         if spec.backend is not None and not spec.uses_model:
             from .estimators import get_backend
 
-            self.backend = get_backend(spec.backend)
+            get_backend(spec.backend)  # fail before the run: unknown name, PoseLib missing
             self.implementation = f"bclfilter.estimators {spec.backend}"
         if spec.uses_model and spec.backend is not None:
             try:

@@ -27,6 +27,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from .layers import bn_affine
+
 #: Rows of the distance matrix computed at once by the chunked k-NN (memory O(chunk * N)).
 KNN_CHUNK_ROWS = 512
 #: Smallest N for which the chunked k-NN uses the set-maximum prefilter (measured crossover).
@@ -106,12 +108,6 @@ def knn_indices_chunked(features: torch.Tensor, k: int, chunk: int | None = None
     return out
 
 
-def _bn_affine(bn: nn.BatchNorm1d | nn.BatchNorm2d) -> tuple[torch.Tensor, torch.Tensor]:
-    """Eval-mode BatchNorm as ``x * scale + shift`` (per channel)."""
-    scale = bn.weight * torch.rsqrt(bn.running_var + bn.eps)
-    return scale, bn.bias - bn.running_mean * scale
-
-
 def _batch_norm_rows(x: torch.Tensor, bn: nn.BatchNorm1d | nn.BatchNorm2d) -> torch.Tensor:
     """``bn`` applied to ``x (M, C)`` (channels last), training or eval, same statistics and
     running-average update as the module on its own layout."""
@@ -186,10 +182,10 @@ class GroupedGraphConv(nn.Module):
         b_agg = self.aggregate_conv.bias
         fold = not self.training
         if fold:  # eval: BN is a fixed affine map; fold it into the linear maps before it
-            s1, t1 = _bn_affine(self.group_bn)
+            s1, t1 = bn_affine(self.group_bn)
             w_centre, w_taps = w_centre * s1[:, None], w_taps * s1.repeat(s)[:, None]
             bias = bias * s1 + t1
-            s2, t2 = _bn_affine(self.aggregate_bn)
+            s2, t2 = bn_affine(self.aggregate_bn)
             w_agg, b_agg = w_agg * s2[:, None], b_agg * s2 + t2
         xt = x.transpose(1, 2).reshape(b * n, c)                     # (B*N, C)
         centre = torch.addmm(bias, xt, w_centre.t())                 # (B*N, C)

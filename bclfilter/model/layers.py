@@ -54,6 +54,12 @@ def layer_norm_channels(x: torch.Tensor, norm: nn.LayerNorm) -> torch.Tensor:
     return norm(x.transpose(1, 2)).transpose(1, 2)
 
 
+def bn_affine(bn: nn.BatchNorm1d | nn.BatchNorm2d) -> tuple[torch.Tensor, torch.Tensor]:
+    """Eval-mode BatchNorm as ``x * scale + shift``: ``(scale (C,), shift (C,))``."""
+    scale = bn.weight * torch.rsqrt(bn.running_var + bn.eps)
+    return scale, bn.bias - bn.running_mean * scale
+
+
 def instance_batch_norm(x: torch.Tensor, bn: nn.BatchNorm1d, eps: float, fuse: bool
                         ) -> torch.Tensor:
     """``bn(instance_norm(x, eps))`` on ``(B, C, N)``.
@@ -63,8 +69,8 @@ def instance_batch_norm(x: torch.Tensor, bn: nn.BatchNorm1d, eps: float, fuse: b
     instead of two, the same function up to float rounding.
     """
     if fuse and not bn.training:
-        scale = bn.weight * torch.rsqrt(bn.running_var + bn.eps)
-        return F.instance_norm(x, weight=scale, bias=bn.bias - bn.running_mean * scale, eps=eps)
+        scale, shift = bn_affine(bn)
+        return F.instance_norm(x, weight=scale, bias=shift, eps=eps)
     return bn(instance_norm(x, eps))
 
 
