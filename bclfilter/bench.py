@@ -519,8 +519,15 @@ def plot_results(result: dict, path: str | Path) -> Path:
 def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """Add the benchmark's options to ``parser`` (used by ``bclfilter bench``)."""
     parser.add_argument("--suite", default="synthetic-v1",
-                        help="synthetic-v1, rendered-v1, synthetic-tiny, rendered-tiny or "
-                             "h5:PATH (an OANet-layout HDF5 file); default synthetic-v1")
+                        help="synthetic-v1, rendered-v1, synthetic-tiny, rendered-tiny, "
+                             "h5:PATH (an OANet-layout HDF5 file), images:DIR (scene folders "
+                             "with cameras.json) or images:strecha-mini; default synthetic-v1")
+    parser.add_argument("--gaps", default=None,
+                        help="images: suites: pair gaps, e.g. 2,3,4 (default) or 5-6")
+    parser.add_argument("--ratio", type=float, default=None,
+                        help="images: suites: Lowe ratio test on the NN matches (default none)")
+    parser.add_argument("--mutual", action="store_true",
+                        help="images: suites: mutual nearest neighbours only")
     parser.add_argument("--methods", default=None,
                         help=f"comma list of {','.join(METHODS)} (default: all; BCLNet "
                              "methods are skipped when no weights are available)")
@@ -629,7 +636,9 @@ def run_from_args(args: argparse.Namespace) -> int:
         return 2
     try:
         suite = load_suite(args.suite, limit=args.limit, cache=not args.no_cache,
-                           progress=not args.no_progress)
+                           progress=not args.no_progress, gaps=getattr(args, "gaps", None),
+                           ratio=getattr(args, "ratio", None),
+                           mutual=getattr(args, "mutual", False))
     except (ValueError, FileNotFoundError) as exc:
         _say(f"bclfilter bench: error: {exc}")
         return 2

@@ -30,6 +30,12 @@ Suites
     lengths (groups ``f1s``/``f2s``); a pair without them uses ``threshold_px /
     ASSUMED_FOCAL_PX`` (1000 px, so the default 1 px becomes 1e-3, the normalised RANSAC
     threshold of the OANet / BCLNet reference code).
+``images:DIR``, ``images:strecha-mini``
+    Real photographs with ground-truth cameras (:mod:`bclfilter.realdata`): a scene folder
+    (images + ``cameras.json``) or a folder of them; every pair ``gap`` apart (default 2, 3,
+    4; ``gaps=``), SIFT 2000 + plain nearest neighbour (``ratio=``, ``mutual=`` for the
+    filtered variants), bucketed ``gap 2``, ``gap 3``, ... ``strecha-mini`` is the shipped
+    set (three Strecha scenes at 640 px). Per-image features are cached; pairs are not.
 
 Caching
 -------
@@ -324,7 +330,7 @@ SUITES: dict[str, SuiteSpec] = {
 
 
 def list_suites() -> list[str]:
-    """Names of the built-in suites (``h5:PATH`` is accepted too)."""
+    """Names of the built-in suites (``h5:PATH`` and ``images:DIR`` are accepted too)."""
     return list(SUITES)
 
 
@@ -452,8 +458,8 @@ def _load_h5(path: str, limit: int | None) -> Suite:
 
 
 def load_suite(name: str, *, limit: int | None = None, cache: bool = True,
-               progress: bool = False, cache_directory: str | os.PathLike | None = None
-               ) -> Suite:
+               progress: bool = False, cache_directory: str | os.PathLike | None = None,
+               gaps=None, ratio: float | None = None, mutual: bool = False) -> Suite:
     """Load (generate, or read from the cache) a benchmark suite.
 
     Args:
@@ -464,6 +470,8 @@ def load_suite(name: str, *, limit: int | None = None, cache: bool = True,
             read directly and never cached).
         progress: a tqdm bar while generating.
         cache_directory: overrides :func:`cache_dir`.
+        gaps, ratio, mutual: options of the ``images:`` suites only
+            (:func:`bclfilter.realdata.load_images_suite`).
 
     Returns:
         A :class:`Suite`.
@@ -475,10 +483,18 @@ def load_suite(name: str, *, limit: int | None = None, cache: bool = True,
     limit = _check_limit(limit)
     if not isinstance(name, str):
         raise TypeError(f"suite name must be a string, got {type(name).__name__}")
+    if name.startswith("images:"):
+        from .realdata import load_images_suite
+
+        return load_images_suite(name[7:], gaps=gaps, ratio=ratio, mutual=mutual, limit=limit,
+                                 cache=cache, cache_directory=cache_directory,
+                                 progress=progress)
+    if gaps is not None or ratio is not None or mutual:
+        raise ValueError(f"gaps / ratio / mutual apply to 'images:' suites only, not {name!r}")
     if name.startswith("h5:"):
         return _load_h5(name[3:], limit)
     if name not in SUITES:
-        raise ValueError(f"unknown suite {name!r}; expected one of {list_suites()} or "
-                         "'h5:/path/to/file.hdf5'")
+        raise ValueError(f"unknown suite {name!r}; expected one of {list_suites()}, "
+                         "'h5:/path/to/file.hdf5' or 'images:DIR' / 'images:strecha-mini'")
     directory = Path(cache_directory) if cache_directory is not None else None
     return _load_generated(SUITES[name], limit, cache, progress, directory)
