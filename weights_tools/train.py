@@ -35,8 +35,11 @@ from bclfilter.evaluation import evaluate_network_only
 from bclfilter.geometry import essential_from_pose, virtual_correspondences
 from bclfilter.loss import BCLNetLoss
 from bclfilter.model import BCLNet, BCLNetConfig, from_official
+from bclfilter.model.compiled import compile_model, compile_supported
+from bclfilter.model.precision import PRECISIONS, autocast, resolve_precision
 
 VAL_SEED = 900_001  # training draws from --seed; validation pairs from this disjoint seed
+COMPILE_MIN_ITERS = 1000  # --compile defaults to on from this run length (amortises compiling)
 
 
 # ----------------------------------------------------------------------------- data sources
@@ -150,6 +153,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--time-limit", type=float, default=None,
                    help="stop (saving last.pt) after this many seconds")
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--precision", choices=PRECISIONS, default="auto",
+                   help="forward/backward under bfloat16 autocast (bf16), not (fp32), or bf16 "
+                        "where the device has fast bf16 units (auto, default); loss, k-NN, "
+                        "logits and eight-point stay float32")
+    p.add_argument("--compile", action=argparse.BooleanOptionalAction, default=None,
+                   help="torch.compile the training forward/backward (default: on where "
+                        "inductor can run and the run has >= %d iterations: compiling costs "
+                        "minutes on a CPU)" % COMPILE_MIN_ITERS)
     return p
 
 
@@ -256,9 +267,16 @@ def train(args: argparse.Namespace) -> dict:
         except ImportError:
             bar = None
     stopped_early = False
+    step_precision = resolve_precision(args.precision, device, training=True)
+    use_compile = args.compile if args.compile is not None else \
+        compile_supported(device)[0] and args.iters >= COMPILE_MIN_ITERS
+    step_model = compile_model(model) if use_compile else model   # eager fallback inside
+    print(f"training step: precision {step_precision}, compile {bool(use_compile)}",
+          file=sys.stderr)
     while step < args.iters:
         xs, ys, virt = to_tensors(draw(rng), device)
-        out = model(xs)
+        with autocast(step_precision, device):   # loss below in float32
+            out = step_model(xs)
         loss, parts = loss_fn(out, ys, virt, step)
         optim.zero_grad(set_to_none=True)
         loss.backward()

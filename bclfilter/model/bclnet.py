@@ -9,6 +9,7 @@ from torch import nn
 
 from ..geometry import symmetric_epipolar_distance, weighted_eight_point
 from .config import BCLNetConfig
+from .precision import autocast, check_precision, float32_region, resolve_precision
 from .pruning_module import PruningModule
 
 IMPLS = ("fast", "reference")
@@ -60,13 +61,19 @@ class BCLNet(nn.Module):
             same parameters and state dict and compute the same function; ``"reference"`` is
             the literal formulation, kept for tests and benchmarks. Switch later with
             :meth:`set_impl`.
+        precision: ``"auto"`` (default), ``"bf16"`` or ``"fp32"``: bfloat16 matrix products
+            where the device has fast bfloat16 units (``"auto"``), always (``"bf16"``) or
+            never (``"fp32"``); k-NN distances, classifier logits, the eight-point and the
+            verification stay float32 (``bclfilter.model.precision``). Parameters stay
+            float32 either way. Switch later with :meth:`set_precision`.
 
     ``forward(x)``: ``x (B, N, 4)`` correspondences ``[x1 y1 x2 y2]`` normalised by each
     camera's intrinsics; ``N >= config.min_correspondences`` (32 by default), else
     ``ValueError``. Returns a ``BCLNetOutput``.
     """
 
-    def __init__(self, config: BCLNetConfig | None = None, impl: str = "fast"):
+    def __init__(self, config: BCLNetConfig | None = None, impl: str = "fast",
+                 precision: str = "auto"):
         super().__init__()
         self.config = config = config or BCLNetConfig()
         common = dict(channels=config.channels, clusters=config.clusters, heads=config.heads,
@@ -77,6 +84,7 @@ class BCLNet(nn.Module):
                                        **common)
         self.official_names = {"pruning_0": "ds_0", "pruning_1": "ds_1"}
         self.set_impl(impl)
+        self.set_precision(precision)
 
     def set_impl(self, impl: str) -> BCLNet:
         """Select ``"fast"`` or ``"reference"`` graph convolutions; returns ``self``."""
@@ -87,6 +95,19 @@ class BCLNet(nn.Module):
                 module.impl = impl
         self.impl = impl
         return self
+
+    def set_precision(self, precision: str) -> BCLNet:
+        """Select ``"auto"``, ``"bf16"`` or ``"fp32"`` (see the class docstring); returns
+        ``self``. ``"auto"`` is resolved per forward from the input's device."""
+        self.precision = check_precision(precision)
+        return self
+
+    def resolved_precision(self, device: torch.device | str | None = None) -> str:
+        """``"fp32"`` or ``"bf16"``: what the forward uses on ``device`` (default: the
+        parameters' device)."""
+        if device is None:
+            device = next(self.parameters()).device
+        return resolve_precision(self.precision, device)
 
     def forward(self, x: torch.Tensor) -> BCLNetOutput:
         if x.dim() != 3 or x.shape[-1] != 4:
@@ -99,7 +120,11 @@ class BCLNet(nn.Module):
                              f"(k-NN graphs of k={self.config.knn} and an eight-point on "
                              f"N/4 >= 8 points), got N={n}")
         ratio = self.config.ratio
+        x = x.float() if x.dtype in (torch.float16, torch.bfloat16) else x
+        with autocast(self.resolved_precision(x.device), x.device):
+            return self._forward(x, b, n, ratio)
 
+    def _forward(self, x: torch.Tensor, b: int, n: int, ratio: float) -> BCLNetOutput:
         # Pruning module 0 on all N points.
         _, w0, w1 = self.pruning_0(x.transpose(1, 2))
         n1 = int(n * ratio)
@@ -117,13 +142,15 @@ class BCLNet(nn.Module):
         head = self.pruning_1.predict_head(feats)                    # (B, 2, N2)
         mask_logit, weight_logit = head[:, 0], head[:, 1]
 
-        # Weighted eight-point on the N2 survivors, then full-size verification.
-        w = torch.exp(weight_logit) * torch.sigmoid(mask_logit)
-        w = w / (w.sum(dim=-1, keepdim=True) + 1e-5)
-        e_hat = weighted_eight_point(x2, w)
-        residuals = symmetric_epipolar_distance(x, e_hat)
-        th = self.config.inlier_threshold
-        scores = th / (th + residuals)
+        # Weighted eight-point on the N2 survivors, then full-size verification (float32 or
+        # float64 as the input, never bfloat16).
+        with float32_region(x.device):
+            w = torch.exp(weight_logit) * torch.sigmoid(mask_logit)
+            w = w / (w.sum(dim=-1, keepdim=True) + 1e-5)
+            e_hat = weighted_eight_point(x2, w)
+            residuals = symmetric_epipolar_distance(x, e_hat)
+            th = self.config.inlier_threshold
+            scores = th / (th + residuals)
         return BCLNetOutput(
             logits=[w0, w1, w0b, w1b, mask_logit],
             kept=[idx0, torch.gather(idx0, 1, idx1_local)],

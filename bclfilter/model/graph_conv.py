@@ -28,6 +28,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from .layers import bn_affine
+from .precision import float32_region
 
 #: Rows of the distance matrix computed at once by the chunked k-NN (memory O(chunk * N)).
 KNN_CHUNK_ROWS = 512
@@ -108,6 +109,18 @@ def knn_indices_chunked(features: torch.Tensor, k: int, chunk: int | None = None
     return out
 
 
+def _at_least_float32(x: torch.Tensor) -> torch.Tensor:
+    return x.to(torch.promote_types(x.dtype, torch.float32))
+
+
+def knn_graph(features: torch.Tensor, k: int) -> torch.Tensor:
+    """The k-NN graph the fast graph convolution uses: :func:`knn_indices_chunked` on the
+    features in (at least) float32, also inside a bfloat16 autocast region (a neighbour
+    swapped by bfloat16 rounding would change the graph). ``(B, C, N)`` -> ``(B, N, k)``."""
+    with float32_region(features.device):
+        return knn_indices_chunked(_at_least_float32(features), k)
+
+
 def _batch_norm_rows(x: torch.Tensor, bn: nn.BatchNorm1d | nn.BatchNorm2d) -> torch.Tensor:
     """``bn`` applied to ``x (M, C)`` (channels last), training or eval, same statistics and
     running-average update as the module on its own layout."""
@@ -173,7 +186,7 @@ class GroupedGraphConv(nn.Module):
         b, c, n = x.shape
         k, g = self.k, self.groups
         s = k // g
-        idx = knn_indices_chunked(x, k)                              # (B, N, k)
+        idx = knn_graph(x, k)                                        # (B, N, k)
         w = self.group_conv.weight[:, :, 0, :]                       # (C, 2C, s)
         w_centre = (w[:, :c] + w[:, c:]).sum(dim=2)                  # (C, C)
         w_taps = w[:, c:].permute(2, 0, 1).reshape(s * c, c)         # (s*C, C): tap-major
@@ -204,7 +217,8 @@ class GroupedGraphConv(nn.Module):
         return torch.relu(out).view(b, n, c).transpose(1, 2)
 
     def _forward_reference(self, x: torch.Tensor) -> torch.Tensor:
-        idx = knn_indices(x, self.k)
+        with float32_region(x.device):
+            idx = knn_indices(_at_least_float32(x), self.k)
         edges = edge_features(x, idx)                                # (B, 2C, N, k)
         out = torch.relu(self.group_bn(self.group_conv(edges)))     # (B, C, N, groups)
         out = torch.relu(self.aggregate_bn(self.aggregate_conv(out)))  # (B, C, N, 1)

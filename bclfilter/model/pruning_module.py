@@ -14,6 +14,7 @@ from .bcma import BCMA
 from .bcr import BCR
 from .layers import Conv1x1, PointwiseBlock
 from .order_aware import OrderAwareBranch
+from .precision import float32_region
 from .resnet_block import ResNetBlock
 
 
@@ -76,13 +77,23 @@ class PruningModule(nn.Module):
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         out = self.encoder(self.stem(x))
         out = self.stage_a(out)
-        w0 = self.classifier_0(out).squeeze(1)
+        w0 = self._classify(self.classifier_0, out)
         out = self.refine(self.stage_b(out))
-        w1 = self.classifier_1(out).squeeze(1)
+        w1 = self._classify(self.classifier_1, out)
         return out, w0, w1
+
+    @staticmethod
+    def _classify(linear: Conv1x1, features: torch.Tensor) -> torch.Tensor:
+        """``(B, C, N)`` -> ``(B, N)`` logits in float32 (also under bf16 autocast: the
+        pruning top-k ranks them, and bfloat16 rounding would tie thousands of them)."""
+        with float32_region(features.device):
+            dtype = torch.promote_types(features.dtype, torch.float32)
+            return linear(features.to(dtype)).squeeze(1)
 
     def predict_head(self, features: torch.Tensor) -> torch.Tensor:
         """Eight-point logits of the kept points: ``(B, C, M)`` -> ``(B, 2, M)`` (mask, weight)."""
         if self.head_block is None:
             raise RuntimeError("this pruning module has no head")
-        return self.head_linear(self.head_block(features))
+        with float32_region(features.device):  # feeds the eight-point: float32
+            dtype = torch.promote_types(features.dtype, torch.float32)
+            return self.head_linear(self.head_block(features.to(dtype)))
