@@ -49,6 +49,7 @@ import numpy as np
 import torch
 
 from .model import BCLNet
+from .model.precision import check_precision
 from .pipeline import CANDIDATES, PipelineResult, PixelFrameBackend, estimate_normalized_batch
 from .weights import WeightsError, default_weights_path, load_model
 
@@ -294,6 +295,9 @@ class BCLFilter:
         candidates: which points the refinement sees (``bclfilter.pipeline``): ``"auto"``,
             ``"kept"``, ``"verified"``, ``"union"``, ``"all"``.
         batch_size: most pairs per network forward in ``*_batch`` calls.
+        precision: ``None`` (keep the model's setting; ``"auto"`` for a loaded model),
+            ``"auto"``, ``"bf16"`` or ``"fp32"``: ``BCLNet.set_precision``, applied in place
+            to a given model.
 
     Attributes:
         model: the ``BCLNet`` or ``None``; ``weights``: what was loaded (a path, or a note);
@@ -302,7 +306,9 @@ class BCLFilter:
 
     def __init__(self, model: BCLNet | None = None, *, weights: str | os.PathLike | None = None,
                  device: str | torch.device | None = None, refine="method",
-                 candidates: str = "auto", batch_size: int = 16):
+                 candidates: str = "auto", batch_size: int = 16, precision: str | None = None):
+        if precision is not None:
+            check_precision(precision)
         if candidates not in CANDIDATES:
             raise ValueError(f"candidates must be one of {CANDIDATES}, got {candidates!r}")
         _resolve_refine(_UNSET, refine)
@@ -318,13 +324,17 @@ class BCLFilter:
                                  "statistics); call model.eval() first")
             if device is not None:
                 model = model.to(device)  # in place, as nn.Module.to does
+            if precision is not None:
+                model.set_precision(precision)
             self.model, self.weights = model, "given model"
         elif weights is not None:
-            self.model, self.weights = load_model(weights, device=device), str(weights)
+            self.model, self.weights = load_model(weights, device=device,
+                                                  precision=precision or "auto"), str(weights)
         else:
             path = default_weights_path()
             try:
-                self.model, self.weights = load_model(path, device=device), str(path)
+                self.model, self.weights = load_model(path, device=device,
+                                                      precision=precision or "auto"), str(path)
             except WeightsError as exc:
                 self.model, self.weights = None, None
                 self.no_model_reason = (f"no trained BCLNet weights ({exc}); USAC_MAGSAC on all "
@@ -589,14 +599,14 @@ def _matches(matches, n1: int, n2: int):
 _DEFAULT_FILTERS: dict[tuple, BCLFilter] = {}
 
 
-def _filter_for(model, device) -> BCLFilter:
+def _filter_for(model, device, precision=None) -> BCLFilter:
     if model is not None:
-        return BCLFilter(model, device=device)
+        return BCLFilter(model, device=device, precision=precision)
     path = default_weights_path()
-    key = (str(device), str(path), path.is_file() and path.stat().st_mtime)
+    key = (str(device), str(path), path.is_file() and path.stat().st_mtime, precision)
     if key not in _DEFAULT_FILTERS:
         _DEFAULT_FILTERS.clear()
-        _DEFAULT_FILTERS[key] = BCLFilter(device=device)
+        _DEFAULT_FILTERS[key] = BCLFilter(device=device, precision=precision)
     return _DEFAULT_FILTERS[key]
 
 
@@ -640,7 +650,7 @@ def _pick_overload(args: tuple, kwargs: dict):
 
 def find_essential_bcl(points1, points2, *args, refine="method", model: BCLNet | None = None,
                        device: str | torch.device | None = None, return_info: bool = False,
-                       **kwargs):
+                       precision: str | None = None, **kwargs):
     """``cv2.findEssentialMat`` with BCLNet in front: the same calls, the same return types.
 
     All four OpenCV overloads, positionally or by keyword (OpenCV's parameter names):
@@ -672,6 +682,8 @@ def find_essential_bcl(points1, points2, *args, refine="method", model: BCLNet |
         model: an eval-mode ``BCLNet``; default the shipped / ``$BCLFILTER_WEIGHTS`` weights,
             or USAC_MAGSAC with a warning when there are none.
         device: where the network runs.
+        precision: ``None`` (the model's setting, ``"auto"`` for the default model), ``"auto"``,
+            ``"bf16"`` or ``"fp32"`` (``BCLNet.set_precision``).
         return_info: also return a dict: ``probabilities (N,)``, ``kept (M,)``,
             ``candidates``, ``num_inliers``, ``backend``, ``fallback`` (reason or ``None``),
             ``timings`` (ms), ``threshold_normalized``, ``focal_mean``, ``weights``,
@@ -693,7 +705,7 @@ def find_essential_bcl(points1, points2, *args, refine="method", model: BCLNet |
         raise TypeError(f"find_essential_bcl{overload.__doc__.strip()}: {exc}") from None
     bound.apply_defaults()
     a = bound.arguments
-    filt = _filter_for(model, device)
+    filt = _filter_for(model, device, precision)
     common = dict(threshold=a.get("threshold", 1.0), prob=a.get("prob", 0.999),
                   maxIters=a.get("maxIters", 1000), return_info=True, _mask=a.get("mask"))
     method = a.get("method", _UNSET)

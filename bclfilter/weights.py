@@ -77,13 +77,14 @@ def _clusters_of(state: dict[str, torch.Tensor]) -> int | None:
 
 
 def load_model(path: str | os.PathLike | None = None, *, device: str | torch.device | None = None,
-               config: BCLNetConfig | None = None) -> BCLNet:
+               config: BCLNetConfig | None = None, precision: str = "auto") -> BCLNet:
     """A BCLNet in eval mode with weights loaded strictly, as float32.
 
     Args:
         path: weights file; default ``$BCLFILTER_WEIGHTS`` or the shipped file.
         device: where to put the model (default CPU).
         config: model config; default: outdoor, with the cluster count read from the weights.
+        precision: ``"auto"`` (default), ``"bf16"`` or ``"fp32"``: ``BCLNet.set_precision``.
     Raises:
         WeightsError: missing, corrupt or mismatched file (the message lists missing and
             unexpected keys or the shape mismatch).
@@ -97,7 +98,7 @@ def load_model(path: str | os.PathLike | None = None, *, device: str | torch.dev
         else:
             clusters = _clusters_of(state)
             config = BCLNetConfig(clusters=clusters) if clusters else BCLNetConfig()
-    model = BCLNet(config)
+    model = BCLNet(config, precision=precision)
     state = {k.removeprefix("module."): v for k, v in state.items()}
     ours = model.state_dict()
     try:

@@ -282,8 +282,121 @@ def _measure_cpu(spec: dict[str, Any]) -> dict[str, Any]:
     return res
 
 
+#: Fast-path variants timed side by side (one process, interleaved runs): name -> (precision,
+#: compiled).
+VARIANTS = {"fp32": ("fp32", False), "bf16": ("bf16", False), "fp32+compiled": ("fp32", True),
+            "bf16+compiled": ("bf16", True)}
+
+
+def _measure_variants(spec: dict[str, Any]) -> dict[str, Any]:
+    """The fast path as fp32 / bf16 / compiled variants on one input, in ONE process, runs
+    interleaved (variant a, b, c, a, b, c, ...) so that a shared machine's load hits all
+    alike. Same parameters (copies of one model). The first call of a compiled variant is
+    reported as its compile time (``first_call_ms``, includes one run)."""
+    import copy
+
+    import torch
+
+    from bclfilter.model.compiled import compile_model
+    _set_threads(spec["threads"])
+    base = _make_model("fast")
+    x = _make_inputs(spec["b"], spec["n"])
+    train = spec["mode"] == "train"
+    steps, out = {}, {}
+    for name in spec["variants"]:
+        precision, compiled = VARIANTS[name]
+        model = copy.deepcopy(base).set_precision(precision)
+        model.train(train)
+        fn = compile_model(model) if compiled else model
+        if train:
+            def step(fn=fn, model=model) -> None:
+                _scalar_loss(fn(x)).backward()
+                model.zero_grad(set_to_none=True)
+        else:
+            def step(fn=fn) -> None:
+                with torch.no_grad():
+                    fn(x)
+        t0 = time.perf_counter()
+        step()
+        out[name] = {"first_call_ms": (time.perf_counter() - t0) * 1e3,
+                     "compiled": bool(getattr(fn, "compiled", False)),
+                     "fallback": getattr(fn, "fallback_reason", None), "times_ms": []}
+        steps[name] = step
+    for _ in range(spec["warmup"]):
+        for step in steps.values():
+            step()
+    t_start = time.perf_counter()
+    for _ in range(spec["repeats"]):
+        for name, step in steps.items():
+            t0 = time.perf_counter()
+            step()
+            out[name]["times_ms"].append((time.perf_counter() - t0) * 1e3)
+        if time.perf_counter() - t_start >= spec["budget_s"] * len(steps):
+            break
+    for r in out.values():
+        r["ms"] = statistics.median(r["times_ms"])
+        r["runs"] = len(r["times_ms"])
+    return {"variants": out, "peak_rss": _peak_rss(), "load_avg": os.getloadavg()}
+
+
+def run_guard(suites: list[str], limit: int, precisions: tuple[str, ...] = ("bf16", "auto"),
+              weights: str | None = None) -> tuple[str, dict[str, Any]]:
+    """The accuracy guard of the precision setting, measured (not timed): on the first
+    ``limit`` pairs of each suite, the shipped (or ``weights``) model in fp32 vs each of
+    ``precisions``: agreement of the kept sets of pruning module 0 / 1 (``|A & B| / |A|``,
+    mean and minimum over pairs), agreement of the verification's inlier decisions, and the
+    network-only protocol metrics (mAP5/mAP20, median rotation / translation errors) of
+    each. Returns ``(markdown, JSON)``."""
+    import numpy as np
+    import torch
+
+    from bclfilter.evaluation import evaluate_network_only
+    from bclfilter.suites import load_suite
+    from bclfilter.weights import load_model
+    model = load_model(weights)
+    header = ["suite", "pairs", "precision", "kept 0 agree mean / min", "kept 1 agree mean / min",
+              "inlier decisions agree", "mAP5", "mAP20", "med. R err deg", "med. t err deg"]
+    rows, doc = [], {}
+    for name in suites:
+        suite = load_suite(name, limit=limit)
+        xs = [p.xs for p in suite]
+        args = (xs, [p.ys for p in suite], [p.R for p in suite], [p.t for p in suite])
+        outs: dict[str, list] = {}
+        metrics: dict[str, dict] = {}
+        for prec in ("fp32",) + tuple(precisions):
+            model.set_precision(prec)
+            with torch.no_grad():
+                outs[prec] = [model(torch.as_tensor(x, dtype=torch.float32)[None]) for x in xs]
+                metrics[prec] = evaluate_network_only(model, *args)
+        model.set_precision("auto")
+        for prec in ("fp32",) + tuple(precisions):
+            agree = {0: [], 1: [], "inl": []}
+            for a, b in zip(outs["fp32"], outs[prec]):
+                for i in (0, 1):
+                    ka, kb = set(a.kept[i][0].tolist()), set(b.kept[i][0].tolist())
+                    agree[i].append(len(ka & kb) / len(ka))
+                agree["inl"].append(float((a.inliers == b.inliers).float().mean()))
+            m = metrics[prec]
+            med = {k: m.get(k) for k in m if "median" in k or k.startswith("med")}
+            rows.append([name, str(len(xs)), prec,
+                         f"{np.mean(agree[0]):.4f} / {np.min(agree[0]):.4f}",
+                         f"{np.mean(agree[1]):.4f} / {np.min(agree[1]):.4f}",
+                         f"{np.mean(agree['inl']):.4f}", f"{m['mAP5']:.3f}", f"{m['mAP20']:.3f}",
+                         *(f"{v:.2f}" if isinstance(v, float) else "-"
+                           for v in list(med.values())[:2] + [None] * (2 - len(med)))])
+            doc[f"{name}/{prec}"] = {"kept0": agree[0], "kept1": agree[1],
+                                     "inliers": agree["inl"],
+                                     "metrics": {k: float(v) for k, v in m.items()
+                                                 if isinstance(v, (int, float))}}
+    md = "\n".join(["## Precision guard (shipped weights, fp32 vs each precision)", "",
+                    *_table(header, rows), ""])
+    return md, doc
+
+
 def _measure_matmul(spec: dict[str, Any]) -> dict[str, Any]:
-    """float32 ``torch.mm`` throughput (GFLOP/s, median) for a square and the model's shapes."""
+    """``torch.mm`` throughput (GFLOP/s, median) for a square and the model's shapes, float32
+    (``matmul``) and bfloat16 (``matmul_bf16``: AMX-BF16 / AVX512-BF16 where the CPU has
+    them)."""
     import torch
     _set_threads(spec["threads"])
     size = spec["size"]
@@ -291,9 +404,12 @@ def _measure_matmul(spec: dict[str, Any]) -> dict[str, Any]:
               "knn": (2000, 128, 2000),                   # k-NN distance product, N = 2000
               "pointwise": (2000, 128, 128)}              # per-point linear layer, N = 2000
     g = torch.Generator().manual_seed(0)
-    out = {}
-    for name, (m, k, n) in shapes.items():
-        a, bm = torch.randn(m, k, generator=g), torch.randn(k, n, generator=g)
+    out: dict[str, Any] = {}
+    out_bf16: dict[str, Any] = {}
+    for (name, (m, k, n)), dtype in [(item, dt) for dt in (torch.float32, torch.bfloat16)
+                                     for item in shapes.items()]:
+        a = torch.randn(m, k, generator=g).to(dtype)
+        bm = torch.randn(k, n, generator=g).to(dtype)
         flops = 2 * m * k * n
         # Enough calls per sample that each sample lasts >= ~20 ms even for the small shapes.
         inner = max(1, int(2e8 // flops))
@@ -302,9 +418,10 @@ def _measure_matmul(spec: dict[str, Any]) -> dict[str, Any]:
             for _ in range(inner):
                 torch.mm(a, bm)
         res = _time_runs(step, 2, spec["repeats"], spec["budget_s"])
-        out[name] = {"shape": [m, k, n], "gflops_per_s": flops * inner / (res["ms"] / 1e3) / 1e9,
-                     "runs": res["runs"]}
-    return {"matmul": out}
+        (out if dtype == torch.float32 else out_bf16)[name] = {
+            "shape": [m, k, n], "gflops_per_s": flops * inner / (res["ms"] / 1e3) / 1e9,
+            "runs": res["runs"]}
+    return {"matmul": out, "matmul_bf16": out_bf16}
 
 
 def _count(fn: Callable[[], None]) -> dict[str, Any]:
@@ -424,6 +541,8 @@ def _run_spec(spec: dict[str, Any]) -> dict[str, Any]:
         return _count_flops(spec)
     if kind == "cuda":
         return _measure_cuda(spec)
+    if kind == "variants":
+        return _measure_variants(spec)
     return _measure_cpu(spec)
 
 
@@ -558,6 +677,19 @@ def build_parser() -> argparse.ArgumentParser:
                    help="peak RSS limit of the --large run, GB = 1e9 bytes (default "
                         "%(default)s); exceeding it makes the exit status 1")
     p.add_argument("--no-cuda", action="store_true", help="skip the GPU timings")
+    p.add_argument("--guard", default="", metavar="SUITES",
+                   help="instead of timing: the precision guard (kept-set agreement and "
+                        "network-only metrics, fp32 vs bf16 vs auto) on these suites, e.g. "
+                        "synthetic-v1,rendered-v1")
+    p.add_argument("--guard-limit", type=int, default=40, help="pairs per guard suite")
+    p.add_argument("--impls", default=",".join(IMPLS),
+                   help="implementations of the main table (default %(default)s)")
+    p.add_argument("--variants", default=",".join(VARIANTS),
+                   help="fast-path precision / compile variants timed side by side "
+                        "(default %(default)s; empty to skip)")
+    p.add_argument("--variant-sizes", default="2000,8000",
+                   help="N of the side-by-side variant forwards, B = 1 (default %(default)s); "
+                        "fwd+bwd at --train")
     p.add_argument("--isolation", choices=("config", "batch"), default=None,
                    help="'config': a fresh process per measurement (default); 'batch': one "
                         "worker process for all (faster start, peak RSS only approximate: "
@@ -587,12 +719,21 @@ def _resolve(args: argparse.Namespace) -> dict[str, Any]:
                train=train, flops_n=args.flops_n, matmul_size=args.matmul_size,
                large=args.large, large_limit_gb=args.large_limit_gb,
                cuda=not args.no_cuda, isolation=args.isolation or "config",
-               timeout_s=args.timeout_s, quick=args.quick)
+               timeout_s=args.timeout_s, quick=args.quick,
+               variants=[v for v in args.variants.split(",") if v.strip()],
+               variant_sizes=_parse_ints(args.variant_sizes, "--variant-sizes"),
+               impls=[v for v in args.impls.split(",") if v.strip()])
+    if not set(cfg["impls"]) <= set(IMPLS) or not cfg["impls"]:
+        raise SystemExit(f"speed.py: --impls must be a subset of {IMPLS}, got {args.impls!r}")
+    unknown = sorted(set(cfg["variants"]) - set(VARIANTS))
+    if unknown:
+        raise SystemExit(f"speed.py: unknown --variants {unknown}; expected {list(VARIANTS)}")
     if args.quick:
         cfg.update(sizes=[200, 400], batches=[1], threads=[1], repeats=1, warmup=0,
                    budget_s=5.0, train=None if args.no_train else [200, 2], flops_n=200,
                    matmul_size=512, large=0, cuda=False,
-                   isolation=args.isolation or "batch")
+                   isolation=args.isolation or "batch", variant_sizes=[200],
+                   variants=[v for v in cfg["variants"] if not VARIANTS[v][1]])
     host = socket.gethostname().split(".")[0] or "host"
     default = REPO / "benchmarks" / "results" / (
         f"speed_{host}_quick.md" if args.quick else f"speed_{host}.md")
@@ -619,7 +760,7 @@ def _plan(cfg: dict[str, Any]) -> tuple[list[dict[str, Any]], list[dict[str, Any
     if cfg["train"]:
         configs += [("train", cfg["train"][0], cfg["train"][1], t) for t in cfg["threads"]]
     for mode, n, b, t in configs:
-        for impl in IMPLS:
+        for impl in cfg.get("impls", IMPLS):
             est = estimate_memory(impl, mode, n, b)
             key = f"{mode}/{impl}/{n}/{b}/{t}"
             if est > limit:
@@ -627,6 +768,14 @@ def _plan(cfg: dict[str, Any]) -> tuple[list[dict[str, Any]], list[dict[str, Any
                 continue
             specs.append(dict(id=key, kind="cpu", mode=mode, impl=impl, n=n, b=b, threads=t,
                               est_bytes=est, **common))
+    if cfg["variants"]:
+        vconf = [("forward", n, 1) for n in cfg["variant_sizes"]]
+        if cfg["train"]:
+            vconf.append(("train", cfg["train"][0], cfg["train"][1]))
+        for mode, n, b in vconf:
+            specs.append(dict(id=f"variants/{mode}/{n}/{b}", kind="variants", mode=mode, n=n,
+                              b=b, threads=min(cfg["threads"]), variants=cfg["variants"],
+                              **common))
     if cfg["cuda"]:
         specs.append(dict(id="cuda", kind="cuda", n=2000, batches=[1, 32], threads=1,
                           repeats=cfg["repeats"], budget_s=cfg["budget_s"]))
@@ -640,6 +789,8 @@ def _plan(cfg: dict[str, Any]) -> tuple[list[dict[str, Any]], list[dict[str, Any
 def _progress(spec: dict[str, Any], res: dict[str, Any]) -> None:
     if "error" in res:
         msg = f"FAILED: {res['error']}"
+    elif "variants" in res:
+        msg = ", ".join(f"{k} {v['ms']:.1f} ms" for k, v in res["variants"].items())
     elif "ms" in res:
         msg = f"{res['ms']:.1f} ms ({res['runs']} runs), peak RSS {res['peak_rss'] / MB:.0f} MB"
     else:
@@ -689,6 +840,9 @@ def _report(cfg: dict[str, Any], specs: list[dict[str, Any]], skipped: list[dict
              if s["kind"] != "cuda")
     flops = results.get("flops", {}).get("flops")
     matmul = {t: results.get(f"matmul/{t}", {}).get("matmul") for t in cfg["threads"]}
+    matmul_bf16 = {t: results.get(f"matmul/{t}", {}).get("matmul_bf16") for t in cfg["threads"]}
+    peak_bf16 = {t: (m["square"]["gflops_per_s"] * 1e9 if m else None)
+                 for t, m in matmul_bf16.items()}
     peak = {t: (m["square"]["gflops_per_s"] * 1e9 if m else None) for t, m in matmul.items()}
     rep = cfg["repeats"]
     isolated = cfg["isolation"] == "config"
@@ -764,12 +918,18 @@ def _report(cfg: dict[str, Any], specs: list[dict[str, Any]], skipped: list[dict
             mm_parts.append(f"{t} threads: failed")
     lines.append("- float32 torch.mm throughput, GFLOP/s, shape M x K x N = (M, K) @ (K, N): "
                  + "; ".join(mm_parts))
+    lines.append("- bfloat16 torch.mm throughput, GFLOP/s: " + "; ".join(
+        f"{t} threads: " + ", ".join(f"{'x'.join(map(str, v['shape']))} {v['gflops_per_s']:.1f}"
+                                     for v in m.values())
+        for t, m in matmul_bf16.items() if m))
     if flops:
         ff_total = flops["forward"]["fast"]["total"]
         lines.append(f"- compute limit = fast-path FLOPs / square-matmul throughput, at "
-                     f"N = {flops['at_n']}, B = 1: " + "; ".join(
+                     f"N = {flops['at_n']}, B = 1: float32 " + "; ".join(
                          f"{t} threads {ff_total / peak[t] * 1e3:.2f} ms" for t in peak
-                         if peak[t]))
+                         if peak[t]) + "; bfloat16 " + "; ".join(
+                         f"{t} threads {ff_total / peak_bf16[t] * 1e3:.2f} ms"
+                         for t in peak_bf16 if peak_bf16[t]))
         lines.append("- 'limit ms' column: fast-path FLOPs counted per N at B = 1 (one "
                      "forward each), times B (every op is per pair); forward+backward counted "
                      "at its own N and B; divided by that thread count's square-matmul "
@@ -810,6 +970,37 @@ def _report(cfg: dict[str, Any], specs: list[dict[str, Any]], skipped: list[dict
         json_rows.append(dict(mode=mode, n=n, b=b, threads=t, reference=ref, fast=fast,
                               limit_ms=lim * 1e3 if lim else None))
     lines += ["", *_table(header, rows)]
+
+    # Precision / compile variants of the fast path, side by side.
+    vspecs = [sp for sp in specs if sp["kind"] == "variants"]
+    if vspecs:
+        names = cfg["variants"]
+        lines += ["", f"## Fast path: precision and compile variants, side by side "
+                      f"({min(cfg['threads'])} threads, one process per row, runs interleaved)",
+                  ""]
+        vheader = ["mode", "N", "B"] + [f"{v} ms" for v in names] + \
+            [f"fp32 / {v}" for v in names if v != "fp32"] + \
+            [f"{v} first call s" for v in names if VARIANTS[v][1]] + ["load avg (1 min)"]
+        vrows = []
+        for sp in vspecs:
+            r = results.get(sp["id"], {})
+            v = r.get("variants")
+            mode = "forward" if sp["mode"] == "forward" else "fwd+bwd"
+            if not v:
+                vrows.append([mode, str(sp["n"]), str(sp["b"]),
+                              f"failed: {r.get('error', 'missing')[:60]}"]
+                             + ["-"] * (len(vheader) - 4))
+                continue
+            cells = [mode, str(sp["n"]), str(sp["b"])]
+            cells += [_fmt_ms(v[k], rep) + ("" if not VARIANTS[k][1] or v[k]["compiled"]
+                                            else " (eager fallback)") for k in names]
+            cells += [f"{v['fp32']['ms'] / v[k]['ms']:.2f}x" if "fp32" in v else "-"
+                      for k in names if k != "fp32"]
+            cells += [f"{v[k]['first_call_ms'] / 1e3:.0f}" for k in names if VARIANTS[k][1]]
+            cells.append(f"{r['load_avg'][0]:.1f}")
+            vrows.append(cells)
+        lines += _table(vheader, vrows)
+        json_doc["variants"] = {sp["id"]: results.get(sp["id"]) for sp in vspecs}
     if skipped:
         lines += ["", f"Skipped: estimated peak memory above {skipped[0]['limit_bytes'] / GB:.1f}"
                       " GB (--max-mem-gb, or 90% of the memory available at start)."]
@@ -867,6 +1058,17 @@ def main(argv: list[str] | None = None) -> int:
         return _child_main(args.child)
     cfg = _resolve(args)
     import torch
+    if args.guard:
+        md, doc = run_guard([v for v in args.guard.split(",") if v.strip()], args.guard_limit)
+        md = (f"# BCLNet precision guard\n\n- command: `python benchmarks/speed.py "
+              f"{' '.join(argv if argv is not None else sys.argv[1:])}`\n- machine: "
+              f"{_cpu_model()}, load average {os.getloadavg()[0]:.1f}\n\n" + md)
+        out = Path(cfg["out"])
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(md)
+        out.with_suffix(".json").write_text(json.dumps(doc, indent=1) + "\n")
+        sys.stdout.write(md)
+        return 0
     if cfg["cuda"] and not torch.cuda.is_available():
         cfg["cuda"] = False
     specs, skipped = _plan(cfg)
