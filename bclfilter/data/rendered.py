@@ -52,7 +52,8 @@ import cv2
 import numpy as np
 
 from .hdf5 import PairRecord
-from .synthetic import essential_from_motion, pair_rng, symmetric_epipolar_distance
+from .synthetic import _normalise, _sample_fov, essential_from_motion, pair_rng, \
+    symmetric_epipolar_distance
 
 __all__ = [
     "RenderConfig",
@@ -65,7 +66,7 @@ __all__ = [
     "texture_dir",
 ]
 
-_SCENES = ("street", "room", "facade")
+_SCENES = ("street", "room", "facade", "object")
 _NEAR = 0.05  # near clipping distance (scene units, metres)
 _MAX_CELLS = 48  # texture cells per rectangle at most
 _CAMERA2_DRAWS = 8  # camera-2 draws per rendered view 1
@@ -91,10 +92,13 @@ class RenderConfig:
     #: SIFT: features kept per image, contrast threshold (1e-5 as in the OANet dumps)
     n_features: int = 2000
     contrast_threshold: float = 1e-5
-    #: relative weights of the scene types ``("street", "room", "facade")``
-    scene_mix: tuple[float, float, float] = (0.45, 0.35, 0.2)
+    #: relative weights of the scene types ``("street", "room", "facade")``, optionally a 4th
+    #: for ``"object"`` (textured boxes on an empty background, cameras orbiting them)
+    scene_mix: tuple[float, ...] = (0.45, 0.35, 0.2)
     #: horizontal field of view of each camera, degrees
     fov_deg_range: tuple[float, float] = (40.0, 85.0)
+    #: ``'uniform'`` FOV or ``'log_focal'`` (focal log-uniform: narrow FOV well represented)
+    fov_sampling: str = "uniform"
     #: probability that both views share one camera (same K)
     same_camera_prob: float = 0.3
     #: |principal point - image centre| at most this fraction of the image size
@@ -162,10 +166,14 @@ class RenderConfig:
                              f"{self.image_size}")
         if self.n_features < 8:
             raise ValueError(f"RenderConfig.n_features must be >= 8, got {self.n_features}")
-        if len(self.scene_mix) != 3 or min(self.scene_mix) < 0 or sum(self.scene_mix) <= 0:
-            raise ValueError(f"RenderConfig.scene_mix must be 3 non-negative weights for "
+        if len(self.scene_mix) not in (3, 4) or min(self.scene_mix) < 0 or \
+                sum(self.scene_mix) <= 0:
+            raise ValueError(f"RenderConfig.scene_mix must be 3 or 4 non-negative weights for "
                              f"{_SCENES} with a positive sum, got {self.scene_mix}")
         pair("fov_deg_range", 10.0, 150.0)
+        if self.fov_sampling not in ("uniform", "log_focal"):
+            raise ValueError("RenderConfig.fov_sampling must be 'uniform' or 'log_focal', got "
+                             f"{self.fov_sampling!r}")
         pair("baseline_ratio_range", 1e-4)
         if self.baseline_ratio_range[0] <= 0:
             raise ValueError("RenderConfig.baseline_ratio_range must be positive")
@@ -314,6 +322,9 @@ class _Scene:
     free_hi: np.ndarray
     boxes: list[tuple[np.ndarray, np.ndarray]]  # AABBs cameras must avoid
     sky: bool
+    #: ``"object"`` scenes: the object's centre and radius (camera 1 is aimed at it)
+    target: np.ndarray | None = None
+    radius: float = 0.0
 
 
 def _box_faces(rng, lo, hi, cell, palette) -> list[_Rect]:
@@ -463,7 +474,35 @@ def _facade_scene(rng, n_tex) -> _Scene:
     return _Scene("facade", rects, free_lo, free_hi, boxes, sky=True)
 
 
-_SCENE_BUILDERS = {"street": _street_scene, "room": _room_scene, "facade": _facade_scene}
+def _object_scene(rng, n_tex) -> _Scene:
+    """One to three textured boxes (a box, maybe a second beside it and one on top) and
+    nothing else: the background stays empty (dark, then noise and bias)."""
+    rects: list[_Rect] = []
+    boxes = []
+    sx, sy, sz = rng.uniform(0.25, 1.0, 3)
+    lo, hi = np.array([-sx / 2, -sy, -sz / 2]), np.array([sx / 2, 0.0, sz / 2])
+    parts = [(lo, hi)]
+    if rng.random() < 0.5:  # a second box beside the first
+        bx, by, bz = rng.uniform(0.15, 0.6, 3)
+        x0 = hi[0] + rng.uniform(-0.05, 0.1)
+        parts.append((np.array([x0, -by, -bz / 2]), np.array([x0 + bx, 0.0, bz / 2])))
+    if rng.random() < 0.5:  # and one on top
+        tx, ty, tz = rng.uniform(0.1, 0.9, 3) * np.array([sx, 0.6, sz])
+        parts.append((np.array([-tx / 2, -sy - ty, -tz / 2]), np.array([tx / 2, -sy, tz / 2])))
+    for blo, bhi in parts:
+        boxes.append((blo, bhi))
+        rects += _box_faces(rng, blo, bhi, rng.uniform(0.1, 0.5),
+                            _palette(rng, n_tex, int(rng.integers(1, 4))))
+    all_lo = np.min([b[0] for b in boxes], axis=0)
+    all_hi = np.max([b[1] for b in boxes], axis=0)
+    centre = 0.5 * (all_lo + all_hi)
+    radius = 0.5 * float(np.linalg.norm(all_hi - all_lo))
+    big = np.full(3, 1e3)  # cameras may go anywhere outside the boxes
+    return _Scene("object", rects, -big, big, boxes, sky=False, target=centre, radius=radius)
+
+
+_SCENE_BUILDERS = {"street": _street_scene, "room": _room_scene, "facade": _facade_scene,
+                   "object": _object_scene}
 
 
 # ----------------------------------------------------------------------------- texturing
@@ -541,7 +580,7 @@ def _look_at(C: np.ndarray, target: np.ndarray, roll: float) -> tuple[np.ndarray
 
 def _sample_K(rng, cfg: RenderConfig) -> np.ndarray:
     w, h = cfg.image_size
-    fov = math.radians(rng.uniform(*cfg.fov_deg_range))
+    fov = _sample_fov(rng, cfg.fov_deg_range, cfg.fov_sampling)
     f = (w / 2.0) / math.tan(fov / 2.0)
     off = cfg.principal_offset_frac
     cx = (w - 1) / 2.0 + rng.uniform(-off, off) * w
@@ -728,11 +767,6 @@ def _inside_any_box(C, boxes, margin=0.3) -> bool:
     return any(np.all(C > lo - margin) and np.all(C < hi + margin) for lo, hi in boxes)
 
 
-def _normalise(kp: np.ndarray, K: np.ndarray) -> np.ndarray:
-    hom = np.column_stack([kp, np.ones(len(kp))])
-    return np.linalg.solve(K, hom.T).T[:, :2]
-
-
 def _surface_points(kp: np.ndarray, K, Rc, tc, pid, scene: _Scene) -> np.ndarray:
     """World points seen at sub-pixel ``kp`` (the rectangle at the rounded pixel), NaN if none."""
     h, w = pid.shape
@@ -802,14 +836,20 @@ def _try_pair(rng, cfg: RenderConfig, textures, return_images: bool):
     w, h = cfg.image_size
     kinds = list(_SCENES)
     weights = np.asarray(cfg.scene_mix, dtype=np.float64)
-    kind = kinds[int(rng.choice(3, p=weights / weights.sum()))]
+    kind = kinds[int(rng.choice(len(weights), p=weights / weights.sum()))]
     scene = _SCENE_BUILDERS[kind](rng, len(textures))
     K1 = _sample_K(rng, cfg)
     K2 = K1.copy() if rng.random() < cfg.same_camera_prob else _sample_K(rng, cfg)
     # camera 1 somewhere in the free space, looking roughly down the scene
     lo, hi = scene.free_lo, scene.free_hi
     C1 = None
-    for _ in range(20):
+    if scene.target is not None:  # an object: aim at it from a distance that frames it
+        half_fov = math.atan((w / 2.0) / K1[0, 0])
+        dist = scene.radius / math.tan(half_fov * rng.uniform(0.35, 0.8))
+        az, el = rng.uniform(-math.pi, math.pi), math.radians(rng.uniform(-5.0, 40.0))
+        C1 = scene.target + dist * np.array([math.sin(az) * math.cos(el), -math.sin(el),
+                                             -math.cos(az) * math.cos(el)])
+    for _ in range(0 if C1 is not None else 20):
         cand = np.array([rng.uniform(lo[0], hi[0]), rng.uniform(lo[1], hi[1]),
                          rng.uniform(lo[2], min(hi[2], lo[2] + 0.4 * (hi[2] - lo[2])))])
         if not _inside_any_box(cand, scene.boxes):
@@ -817,9 +857,13 @@ def _try_pair(rng, cfg: RenderConfig, textures, return_images: bool):
             break
     if C1 is None:
         return None, "camera 1 inside a box"
-    yaw, pitch = math.radians(rng.uniform(-40.0, 40.0)), math.radians(rng.uniform(-15.0, 8.0))
-    look = np.array([math.sin(yaw) * math.cos(pitch), math.sin(pitch),
-                     math.cos(yaw) * math.cos(pitch)])
+    if scene.target is not None:
+        look = scene.target - C1
+    else:
+        yaw = math.radians(rng.uniform(-40.0, 40.0))
+        pitch = math.radians(rng.uniform(-15.0, 8.0))
+        look = np.array([math.sin(yaw) * math.cos(pitch), math.sin(pitch),
+                         math.cos(yaw) * math.cos(pitch)])
     R1, t1 = _look_at(C1, C1 + look, math.radians(rng.uniform(-cfg.roll_deg, cfg.roll_deg)))
     _prepare_textures(rng, scene, textures, C1, K1[0, 0], cfg.max_texture_pixels)
     albedo = np.array([r.albedo for r in scene.rects])
@@ -843,17 +887,20 @@ def _try_pair(rng, cfg: RenderConfig, textures, return_images: bool):
     Xc1 = np.column_stack([_normalise(grid[seen].astype(float), K1), np.ones(seen.sum())])
     Xw_grid = (Xc1 * zg[seen, None]) @ R1 + C1
     why = "no camera 2 draw"
+    # overlap = fraction of view 1's grid seen by view 2; of its surface pixels for an object
+    # on an empty background (all of the grid elsewhere, as in rendered-v1)
+    n_ref = max(int(seen.sum()), 1) if scene.kind == "object" else len(grid)
     shading2 = albedo * rng.uniform(1 - jit, 1 + jit, len(albedo))
     sky2 = _sky(rng, cfg.image_size) if scene.sky else None
     for _ in range(_CAMERA2_DRAWS):
-        cam2 = _sample_camera2(rng, cfg, scene, C1, target, zfix, Xw_grid, len(grid), K2)
+        cam2 = _sample_camera2(rng, cfg, scene, C1, target, zfix, Xw_grid, n_ref, K2)
         if isinstance(cam2, str):
             why = cam2
             continue
         R2, t2, ratio, _ = cam2
         img2, zbuf2, _ = _render_view(scene, K2, R2, t2, cfg.image_size, shading2, sky2)
         # the overlap again, now with occlusions in view 2
-        overlap = float(_visible_in_view(Xw_grid, K2, R2, t2, zbuf2).sum()) / len(grid)
+        overlap = float(_visible_in_view(Xw_grid, K2, R2, t2, zbuf2).sum()) / n_ref
         if overlap >= cfg.min_overlap:
             break
         why = f"visible overlap {overlap:.2f} < {cfg.min_overlap}"

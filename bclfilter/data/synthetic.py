@@ -41,6 +41,9 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+import torch
+
+from .. import geometry as _geometry
 
 __all__ = [
     "INLIER",
@@ -67,8 +70,9 @@ OUTLIER_KIND_NAMES = {INLIER: "inlier", UNIFORM: "uniform", NEAR_MISS: "near_mis
                       LOCAL_CONSISTENT: "local_consistent"}
 
 _EPS = 1e-15
-_SCENES = ("outdoor", "indoor", "mixed")
+_SCENES = ("outdoor", "indoor", "mixed", "object")
 _MOTIONS = ("forward", "sideways", "mixed")
+_FOV_SAMPLING = ("uniform", "log_focal")
 
 # Scene-dependent defaults used for config fields left at ``None``.
 _PRESETS: dict[str, dict[str, Any]] = {
@@ -90,6 +94,18 @@ _PRESETS: dict[str, dict[str, Any]] = {
         "same_camera_prob": 1.0,
         "fixation_prob": 0.4,
         "rotation_power": 2.5,
+    },
+    # An object on a turntable / a camera orbiting an object: one or two boxes in front of an
+    # empty background (no points off the object), camera 2 on a circle about a (mostly
+    # vertical) axis through the object, looking at it. baseline_ratio_range and motion_mix
+    # are not used by the orbit motion (its angle is ``orbit_deg_range``).
+    "object": {
+        "baseline_ratio_range": (0.05, 1.0),
+        "motion_mix": (1.0, 0.0, 0.0),
+        "depth_range": (0.2, 40.0),
+        "same_camera_prob": 0.9,
+        "fixation_prob": 1.0,
+        "rotation_power": 1.0,
     },
 }
 
@@ -129,8 +145,8 @@ def _as_tuple(value):
 class SyntheticConfig:
     """Configuration of the synthetic generator (immutable, hashable).
 
-    Fields set to ``None`` take the value of the scene preset (``'outdoor'`` /
-    ``'indoor'``; ``'mixed'`` picks one preset per pair with ``indoor_prob``).
+    Fields set to ``None`` take the value of the scene preset (``'outdoor'`` / ``'indoor'`` /
+    ``'object'``; ``'mixed'`` picks indoor or outdoor per pair with ``indoor_prob``).
     Unknown keys (constructor, :meth:`from_dict`, :meth:`replace`) raise ``ValueError``.
     """
 
@@ -160,11 +176,19 @@ class SyntheticConfig:
     image_sizes: tuple[tuple[int, int], ...] = ((640, 480), (1024, 768), (800, 600), (1280, 720))
     portrait_prob: float = 0.15
     fov_deg_range: tuple[float, float] = (40.0, 100.0)
+    #: ``'uniform'``: FOV uniform in ``fov_deg_range``; ``'log_focal'``: focal length
+    #: log-uniform over the range (narrow fields of view as common as wide ones)
+    fov_sampling: str = "uniform"
     aspect_range: tuple[float, float] = (0.95, 1.05)
     principal_offset_frac: float = 0.05
     same_camera_prob: float | None = None
     # motion
     max_rotation_deg: float = 30.0
+    #: camera 2 also rolls about its optical axis by U(-a, a) degrees (0: off, no draw);
+    #: on top of ``max_rotation_deg``
+    inplane_rotation_deg: float = 0.0
+    #: scene ``'object'``: orbit angle of camera 2 about the object, degrees (either sign)
+    orbit_deg_range: tuple[float, float] = (5.0, 60.0)
     rotation_power: float | None = None
     fixation_prob: float | None = None
     baseline_ratio_range: tuple[float, float] | None = None
@@ -256,6 +280,13 @@ class SyntheticConfig:
         if len(self.image_sizes) == 0 or any(len(s) != 2 or min(s) < 8 for s in self.image_sizes):
             raise ValueError("SyntheticConfig.image_sizes must be a non-empty list of (w, h)")
         rng_ok("fov_deg_range", positive=True, hi_max=170.0)
+        if self.fov_sampling not in _FOV_SAMPLING:
+            raise ValueError(f"SyntheticConfig.fov_sampling must be one of {_FOV_SAMPLING}, "
+                             f"got {self.fov_sampling!r}")
+        if not 0.0 <= self.inplane_rotation_deg <= 180.0:
+            raise ValueError("SyntheticConfig.inplane_rotation_deg must be in [0, 180], got "
+                             f"{self.inplane_rotation_deg}")
+        rng_ok("orbit_deg_range", 0.0, 179.0)
         rng_ok("aspect_range", positive=True)
         if not 0.0 <= self.principal_offset_frac < 0.5:
             raise ValueError("SyntheticConfig.principal_offset_frac must be in [0, 0.5)")
@@ -312,7 +343,8 @@ class CorrespondenceSet:
     inlier_ratio : actual fraction of construction inliers (= n_inliers / N).
     noise_px : Gaussian sigma (pixels) applied to every keypoint coordinate.
     baseline : ``|t_raw|`` in scene units; baseline_ratio : baseline / median scene depth.
-    scene : 'outdoor' | 'indoor'; motion : 'forward' | 'sideways' | 'mixed'.
+    scene : 'outdoor' | 'indoor' | 'object'; motion : 'forward' | 'sideways' | 'mixed' |
+        'orbit' (scene 'object').
     """
 
     kp1: np.ndarray
@@ -404,27 +436,25 @@ def _lin(a: np.ndarray, m: np.ndarray, b: np.ndarray | None = None) -> np.ndarra
 
 
 def symmetric_epipolar_distance(x1: np.ndarray, x2: np.ndarray, E: np.ndarray) -> np.ndarray:
-    """Squared symmetric epipolar distance of normalised points under ``E``.
+    """Squared symmetric epipolar distance of normalised points under ``E`` (numpy, float64).
 
     ``(x2^T E x1)^2 * (1 / ((E x1)_0^2 + (E x1)_1^2 + eps)
     + 1 / ((E^T x2)_0^2 + (E^T x2)_1^2 + eps))``
-    with ``x1, x2`` of shape (N, 2) (inhomogeneous normalised coordinates) and eps = 1e-15.
+    with ``x1, x2`` of shape (N, 2) (inhomogeneous normalised coordinates) and eps = 1e-15;
+    returns (N,). Computed by :func:`bclfilter.geometry.symmetric_epipolar_distance` (one
+    definition for the labels, the network's verification step and the benchmarks).
     """
-    x1 = np.asarray(x1, dtype=np.float64)
-    x2 = np.asarray(x2, dtype=np.float64)
-    E = np.asarray(E, dtype=np.float64)
-    ex1 = _lin(x1, E[:, :2], E[:, 2])        # E x1, (N, 3)
-    etx2 = _lin(x2, E[:2, :].T, E[2, :])     # E^T x2, (N, 3)
-    num = np.einsum("ni,ni->n", x2, ex1[:, :2]) + ex1[:, 2]
-    num = num * num
-    d1 = ex1[:, 0] ** 2 + ex1[:, 1] ** 2 + _EPS
-    d2 = etx2[:, 0] ** 2 + etx2[:, 1] ** 2 + _EPS
-    return num * (1.0 / d1 + 1.0 / d2)
+    x = np.concatenate([np.asarray(x1, dtype=np.float64).reshape(-1, 2),
+                        np.asarray(x2, dtype=np.float64).reshape(-1, 2)], axis=1)
+    E = torch.from_numpy(np.ascontiguousarray(E, dtype=np.float64))[None]
+    return _geometry.symmetric_epipolar_distance(torch.from_numpy(x)[None], E, _EPS)[0].numpy()
 
 
 def _normalise(kp: np.ndarray, K: np.ndarray) -> np.ndarray:
-    Kinv = np.linalg.inv(K)
-    return _lin(kp, Kinv[:2, :2], Kinv[:2, 2])
+    """``(N, 2)`` pixels -> normalised coordinates (:func:`bclfilter.geometry.normalize_keypoints`)."""
+    kp = torch.from_numpy(np.ascontiguousarray(kp, dtype=np.float64))
+    K = torch.from_numpy(np.ascontiguousarray(K, dtype=np.float64))
+    return _geometry.normalize_keypoints(kp, K).numpy()
 
 
 def _project(X: np.ndarray, K: np.ndarray) -> np.ndarray:
@@ -553,6 +583,26 @@ def _indoor_scene(rng: np.random.Generator, n_planes: int) -> _Planes:
     return _Planes.build([floor_, wall] + [optional[i] for i in pick])
 
 
+def _object_scene(rng: np.random.Generator) -> _Planes:
+    """One or two closed boxes (six faces each) in front of camera 1; nothing else.
+
+    Rays that miss the object see nothing (an empty background: no keypoints there).
+    """
+    dist = _loguniform(rng, 0.8, 12.0)
+    centre = np.array([rng.uniform(-0.08, 0.08), rng.uniform(-0.08, 0.08), 1.0]) * dist
+    items = []
+    for b in range(int(rng.integers(1, 3))):
+        half = dist * rng.uniform(0.06, 0.22, 3)
+        Rb = _rotvec_to_R(_random_unit(rng) * rng.uniform(0.0, math.pi))
+        c = centre + (0.0 if b == 0 else 1.0) * Rb @ (half * rng.uniform(-1.0, 1.0, 3))
+        for i in range(3):
+            j, k = (i + 1) % 3, (i + 2) % 3
+            for sign in (-1.0, 1.0):
+                items.append((c + sign * half[i] * Rb[:, i], sign * Rb[:, i], Rb[:, j],
+                              half[j], half[k]))
+    return _Planes.build(items)
+
+
 def _camera_tilt(rng: np.random.Generator, scene: str) -> np.ndarray:
     """World -> camera-1 rotation (yaw about y, pitch about x, roll about z)."""
     yaw = rng.uniform(-0.5, 0.5) if scene == "indoor" else rng.uniform(-0.2, 0.2)
@@ -565,11 +615,20 @@ def _camera_tilt(rng: np.random.Generator, scene: str) -> np.ndarray:
 # ----------------------------------------------------------------------------- cameras
 
 
+def _sample_fov(rng: np.random.Generator, fov_deg_range, sampling: str) -> float:
+    """A horizontal field of view in radians (one uniform draw for either sampling)."""
+    lo, hi = (math.radians(v) for v in fov_deg_range)
+    if sampling == "log_focal":  # focal ~ 1 / tan(fov / 2), log-uniform
+        a, b = math.log(math.tan(lo / 2.0)), math.log(math.tan(hi / 2.0))
+        return 2.0 * math.atan(math.exp(rng.uniform(a, b)))
+    return math.radians(rng.uniform(*fov_deg_range))
+
+
 def _sample_camera(rng: np.random.Generator, cfg: SyntheticConfig):
     w, h = cfg.image_sizes[int(rng.integers(len(cfg.image_sizes)))]
     if rng.random() < cfg.portrait_prob:
         w, h = h, w
-    fov = math.radians(rng.uniform(*cfg.fov_deg_range))
+    fov = _sample_fov(rng, cfg.fov_deg_range, cfg.fov_sampling)
     fx = (w / 2.0) / math.tan(fov / 2.0)
     fy = fx * rng.uniform(*cfg.aspect_range)
     off = cfg.principal_offset_frac
@@ -670,9 +729,8 @@ class _Pool:
 def _backproject(rng, pix, K1, planes: _Planes, depth_range, free_frac):
     """Scene point seen at each pixel of camera 1 (nearest plane hit or a free point)."""
     dmin, dmax = depth_range
-    Kinv = np.linalg.inv(K1)
     rays = np.empty((len(pix), 3))
-    rays[:, :2] = _lin(pix, Kinv[:2, :2], Kinv[:2, 2])
+    rays[:, :2] = _normalise(pix, K1)
     rays[:, 2] = 1.0
     z = planes.ray_cast(np.zeros(3), rays)  # ray z-component is 1, so s == depth
     fi = np.flatnonzero(rng.random(len(pix)) < free_frac)
@@ -703,9 +761,29 @@ def _visible2(X, R, traw, K2, size2, planes: _Planes, dmin):
     return uv, vis
 
 
+def _orbit_motion(rng, X, cfg: SyntheticConfig):
+    """Camera 2 = camera 1 turned about an axis through the object's centre (a turntable).
+
+    The axis is the (camera-1) vertical tilted by up to ~20 deg; the aim then jitters by a
+    few degrees. Returns ``(R, C2)``: world = camera-1 frame, ``X2 = R (X - C2)``.
+    """
+    c = np.median(X, axis=0)
+    axis = _unit(np.array([0.0, 1.0, 0.0]) + 0.2 * rng.standard_normal(3))
+    ang = math.radians(rng.uniform(*cfg.orbit_deg_range)) * rng.choice([-1.0, 1.0])
+    Ra = _rotvec_to_R(axis * ang)
+    C2 = c - Ra @ c
+    R = _rotvec_to_R(_random_unit(rng) * math.radians(rng.uniform(0.0, 3.0))) @ Ra.T
+    return R, C2
+
+
 def _sample_motion(rng, p, X, planes: _Planes, cfg: SyntheticConfig):
     Xs = X[:1024]  # (random) subset is plenty for the scene statistics
     med = float(np.median(Xs[:, 2]))
+    if p["scene"] == "object":
+        R, C2 = _orbit_motion(rng, Xs, cfg)
+        R = _inplane_roll(rng, R, cfg)
+        b = float(np.linalg.norm(C2))
+        return R, -R @ C2, b, b / med, "orbit"
     kind = _MOTIONS[int(np.searchsorted(np.cumsum(p["motion_mix"]) / sum(p["motion_mix"]),
                                         rng.random(), side="right").clip(0, 2))]
     ratio = float(_loguniform(rng, *p["baseline_ratio_range"]))
@@ -747,8 +825,17 @@ def _sample_motion(rng, p, X, planes: _Planes, cfg: SyntheticConfig):
     else:
         rv = _R_to_rotvec(R)
         R = _rotvec_to_R(rv * (max_rot / np.linalg.norm(rv)))
+    R = _inplane_roll(rng, R, cfg)
     traw = -R @ C2
     return R, traw, b, b / med, kind
+
+
+def _inplane_roll(rng, R: np.ndarray, cfg: SyntheticConfig) -> np.ndarray:
+    """``Rz(roll) @ R``: camera 2 rolls about its own optical axis (no draw when disabled)."""
+    if cfg.inplane_rotation_deg <= 0:
+        return R
+    roll = math.radians(rng.uniform(-cfg.inplane_rotation_deg, cfg.inplane_rotation_deg))
+    return _rotvec_to_R(np.array([0.0, 0.0, roll])) @ R
 
 
 def _near_miss(rng, kp2_true, size2, lo, hi):
@@ -878,11 +965,17 @@ def _try_pair(rng: np.random.Generator, cfg: SyntheticConfig, n_in: int, counts:
     else:
         K2, size2 = _sample_camera(rng, cfg)
     n_planes = int(rng.integers(cfg.n_planes_range[0], cfg.n_planes_range[1] + 1))
-    world = _outdoor_scene(rng, n_planes) if p["scene"] == "outdoor" else \
-        _indoor_scene(rng, n_planes)
-    planes = world.rotated(_camera_tilt(rng, p["scene"]))
+    if p["scene"] == "object":
+        world = _object_scene(rng)
+    else:
+        world = _outdoor_scene(rng, n_planes) if p["scene"] == "outdoor" else \
+            _indoor_scene(rng, n_planes)
+    # an object stays centred in view 1 (narrow fields of view would lose it otherwise)
+    planes = world if p["scene"] == "object" else world.rotated(_camera_tilt(rng, p["scene"]))
     layout = _KeypointLayout(rng, size1, cfg)
     free_frac = rng.uniform(*cfg.free_point_frac_range)
+    if p["scene"] == "object":
+        free_frac = 0.0  # empty background: no floating points either
     dr = p["depth_range"]
 
     need_vis = n_in + math.ceil(1.2 * n_nm) + (4 if n_nm else 0) + (16 if n_loc else 0)
