@@ -5,8 +5,20 @@
     python -m weights_tools.train --init bclfilter/weights/X.pt ...    # fine-tune from weights
     python -m weights_tools.train --h5 yfcc-sift-2000-train.hdf5 --val-h5 yfcc-...-val.hdf5 \
         --device cuda --batch 32 --n 2000 --iters 500000          # the paper's setting
+    python -m weights_tools.train --data v2 --pool-dir /work/cache/pool-v2 --pool-pairs 4000 \
+        --out runs/v2 ...                                         # training data v2
 
-Writes into --out: ``last.pt`` (model, optimiser, scheduler, step, RNG states: resumable),
+``--data v2`` (:mod:`bclfilter.data.mix`) draws N per batch (256-4000) and mixes geometric pairs
+made on the fly with rendered pairs read from a disk pool (:mod:`bclfilter.data.pool`) that
+``--pool-workers`` background processes fill while training runs; the loop never waits for
+them (it uses the pairs complete at its last refresh, every ``--pool-refresh`` steps, and only
+geometric pairs while the pool is empty). v2 validates on ``--val`` suites (default: the first
+48 pairs of rendered-v1 and, when the suite exists, images:strecha-mini) and keeps as
+``best.pt`` the checkpoint with the highest mean network-only mAP5 over those suites, ties
+broken by the mean F.
+
+Writes into --out: ``last.pt`` (model, optimiser, scheduler, step, RNG states, the pool size
+in use: ``--resume`` continues exactly as an uninterrupted run),
 ``best.pt`` (best validation mAP5, ties broken by F), ``log.jsonl`` (one JSON object per log
 or validation event) and ``curves.png``.
 
@@ -30,6 +42,7 @@ from typing import Callable
 import numpy as np
 import torch
 
+from bclfilter.data.mix import MixConfig, sample_v2_batch
 from bclfilter.data.synthetic import SyntheticConfig, generate_pairs, sample_batch
 from bclfilter.evaluation import evaluate_network_only
 from bclfilter.geometry import essential_from_pose, virtual_correspondences
@@ -47,6 +60,13 @@ def synthetic_source(n: int, batch: int, scene: str = "outdoor") -> Callable:
     def draw(rng: np.random.Generator) -> dict:
         b = sample_batch(rng, batch, cfg)
         return {"xs": b["xs"], "ys": b["ys"], "E": b["E"]}
+    return draw
+
+
+def v2_source(batch: int, mix: MixConfig, pool=None) -> Callable:
+    """``rng -> batch dict`` of training data v2 (``pool``: a PoolReader or None)."""
+    def draw(rng: np.random.Generator) -> dict:
+        return sample_v2_batch(rng, batch, mix, pool)
     return draw
 
 
@@ -112,6 +132,7 @@ def save_checkpoint(path: Path, model, optim, sched, step: int, rng: np.random.G
                 "scheduler": sched.state_dict(), "step": step,
                 "numpy_rng": json.dumps(rng.bit_generator.state),
                 "torch_rng": torch.get_rng_state(), "best": best,
+                "pool_size": int(getattr(args, "_pool_size", 0)),
                 "config": model.config.to_dict(),
                 "args": {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()}},
                tmp)
@@ -138,6 +159,27 @@ def build_parser() -> argparse.ArgumentParser:
                         "the paper's 20k of 500k)")
     p.add_argument("--scene", choices=["outdoor", "indoor"], default="outdoor")
     p.add_argument("--h5", help="train on this OANet-layout HDF5 file instead of generated data")
+    p.add_argument("--data", choices=["v1", "v2"], default="v1",
+                   help="generated data: v1 (one geometric preset, fixed --n) or v2 "
+                        "(bclfilter.data.mix: scenarios, N per batch, rendered pool)")
+    p.add_argument("--n-range", type=int, nargs=2, default=(256, 4000), metavar=("LO", "HI"),
+                   help="v2: N per batch, log-uniform")
+    p.add_argument("--rendered-share", type=float, default=0.5,
+                   help="v2: fraction of pairs taken from the rendered pool (once it has pairs)")
+    p.add_argument("--pool-dir", type=Path, help="v2: rendered pool directory")
+    p.add_argument("--pool-pairs", type=int, default=0,
+                   help="v2: fill the pool up to this many pairs in the background")
+    p.add_argument("--pool-workers", type=int, default=1, help="v2: background render processes")
+    p.add_argument("--pool-variant", choices=["v2", "tiny"], default="v2")
+    p.add_argument("--pool-seed", type=int, default=70_001)
+    p.add_argument("--pool-refresh", type=int, default=200,
+                   help="v2: re-read the pool's size every this many steps")
+    p.add_argument("--val", default=None,
+                   help="comma list of suites SUITE[:LIMIT] to validate on, or 'generated' "
+                        "(v1's 48 generated pairs); default: generated for v1, "
+                        "'rendered-v1:48,images:strecha-mini' for v2 (missing suites skipped)")
+    p.add_argument("--stop-after", type=int, default=None,
+                   help="stop after this step (saving last.pt), e.g. to test --resume")
     p.add_argument("--val-h5", help="validate on this OANet-layout HDF5 file")
     p.add_argument("--val-every", type=int, default=500)
     p.add_argument("--val-pairs", type=int, default=48)
@@ -151,6 +193,32 @@ def build_parser() -> argparse.ArgumentParser:
                    help="stop (saving last.pt) after this many seconds")
     p.add_argument("--no-progress", action="store_true")
     return p
+
+
+def validation_sets(args) -> list[tuple[str, tuple[list, list, list, list]]]:
+    """``[(name, (xs, ys, Rs, ts)), ...]``: ``--val`` suites, or the single v1 set."""
+    spec = args.val or ("rendered-v1:48,images:strecha-mini" if args.data == "v2" else
+                        "generated")
+    if args.val_h5 or spec == "generated":
+        return [("generated" if not args.val_h5 else "val-h5", validation_set(args))]
+    from bclfilter.suites import load_suite
+    out = []
+    for item in spec.split(","):
+        item = item.strip()
+        name, limit = item, None
+        head, sep, tail = item.rpartition(":")
+        if sep and tail.isdigit():  # SUITE:LIMIT
+            name, limit = head, int(tail)
+        try:
+            suite = load_suite(name, limit=limit)
+        except (ValueError, FileNotFoundError) as exc:  # e.g. images:strecha-mini not shipped
+            print(f"validation suite {item!r} skipped: {exc}", file=sys.stderr)
+            continue
+        out.append((item, ([p.xs for p in suite], [p.ys for p in suite],
+                           [p.R for p in suite], [p.t for p in suite])))
+    if not out:
+        raise ValueError(f"none of the validation suites {spec!r} could be loaded")
+    return out
 
 
 def validation_set(args) -> tuple[list, list, list, list]:
@@ -185,12 +253,13 @@ def plot_curves(log_path: Path, png: Path) -> None:
         ax[0].set_title("training loss")
     if va:
         steps = [r["step"] for r in va]
-        for key in ("mAP5", "mAP20"):
-            ax[1].plot(steps, [r[key] for r in va], marker="o", label=key)
+        keys = [k for k in va[-1] if k.endswith("mAP5")] + (["mAP20"] if "mAP20" in va[-1] else [])
+        for key in keys:
+            ax[1].plot(steps, [r.get(key, np.nan) for r in va], marker="o", label=key)
         ax[1].legend()
         ax[1].set_title("validation pose mAP")
-        for key in ("precision", "recall", "f1"):
-            ax[2].plot(steps, [r[key] for r in va], marker="o", label=key)
+        for key in [k for k in va[-1] if k.endswith(("precision", "recall", "f1"))]:
+            ax[2].plot(steps, [r.get(key, np.nan) for r in va], marker="o", label=key)
         ax[2].legend()
         ax[2].set_title("validation P / R / F")
     fig.tight_layout()
@@ -207,6 +276,7 @@ def train(args: argparse.Namespace) -> dict:
     ckpt = torch.load(args.resume, map_location="cpu", weights_only=True) if args.resume else None
     config = BCLNetConfig.from_dict(ckpt["config"]) if ckpt else \
         BCLNetConfig(clusters=args.clusters)
+    torch.manual_seed(args.seed)  # the initial weights follow --seed (a resume restores its state)
     model = BCLNet(config).to(device).train()
     if args.init and not ckpt:
         load_init_weights(model, args.init)
@@ -225,9 +295,27 @@ def train(args: argparse.Namespace) -> dict:
     ess_start = args.essential_start if args.essential_start is not None else \
         BCLNetLoss.for_run(args.iters).essential_start
     loss_fn = BCLNetLoss(essential_start=ess_start)
-    draw = h5_source(args.h5, args.n, args.batch) if args.h5 else \
-        synthetic_source(args.n, args.batch, args.scene)
-    val = validation_set(args) if args.val_every > 0 else None
+    pool = None
+    if args.h5:
+        draw = h5_source(args.h5, args.n, args.batch)
+    elif args.data == "v2":
+        if args.pool_dir is not None:
+            from bclfilter.data.pool import PoolReader, start_background_fill
+            if args.pool_pairs > 0 and args.pool_workers > 0:
+                start_background_fill(args.pool_dir, args.pool_pairs, seed=args.pool_seed,
+                                      variant=args.pool_variant, workers=args.pool_workers)
+            elif not (args.pool_dir / "manifest.json").is_file():
+                raise ValueError(f"--pool-dir {args.pool_dir} is not a pool; give --pool-pairs "
+                                 "to fill it")
+            pool = PoolReader(args.pool_dir)
+            pool.refresh(ckpt.get("pool_size", 0) if ckpt else None)
+        mix = MixConfig(n_range=tuple(args.n_range), rendered_share=args.rendered_share)
+        draw = v2_source(args.batch, mix, pool)
+    else:
+        draw = synthetic_source(args.n, args.batch, args.scene)
+    args._pool_size = pool.size if pool is not None else 0
+    vals = validation_sets(args) if args.val_every > 0 else None
+    pairs_last, time_last = step * args.batch, time.time()
     log_path, png = args.out / "log.jsonl", args.out / "curves.png"
 
     def log(row: dict) -> None:
@@ -236,9 +324,15 @@ def train(args: argparse.Namespace) -> dict:
 
     def validate() -> None:
         nonlocal best
-        res = evaluate_network_only(model, *val, device=device)
+        per = {name: evaluate_network_only(model, *data, device=device) for name, data in vals}
+        if len(per) == 1:
+            res = dict(next(iter(per.values())))
+        else:  # selection score: mean mAP5 (and F) over the validation suites
+            res = {"mAP5": float(np.mean([r["mAP5"] for r in per.values()])),
+                   "f1": float(np.mean([r["f1"] for r in per.values()])),
+                   **{f"{name}/{k}": v for name, r in per.items() for k, v in r.items()}}
         row = {"kind": "val", "step": step, "time": time.time() - t0 + elapsed0,
-               **{k: float(v) for k, v in res.items()}}
+               "pairs_seen": step * args.batch, **{k: float(v) for k, v in res.items()}}
         log(row)
         if (res["mAP5"], res["f1"]) > (best["mAP5"], best["f1"]):
             best = row
@@ -269,12 +363,22 @@ def train(args: argparse.Namespace) -> dict:
             bar.update(1)
             bar.set_postfix(loss=f"{parts['loss']:.3f}", best_mAP5=f"{best['mAP5']:.3f}")
         if step % args.log_every == 0 or step == args.iters:
+            now = time.time()
+            rate = (step * args.batch - pairs_last) / max(now - time_last, 1e-9) * 3600.0
+            pairs_last, time_last = step * args.batch, now
+            extra = {}
+            if args.data == "v2" and not args.h5:
+                extra = {"n": int(xs.shape[1]), "pool_size": args._pool_size}
             log({"kind": "train", "step": step, "lr": sched.get_last_lr()[0],
-                 "time": time.time() - t0 + elapsed0, "samples": step * args.batch, **parts})
-        if val is not None and (step % args.val_every == 0 or step == args.iters):
+                 "time": now - t0 + elapsed0, "samples": step * args.batch,
+                 "pairs_seen": step * args.batch, "pairs_per_hour": rate, **extra, **parts})
+        if vals is not None and (step % args.val_every == 0 or step == args.iters):
             validate()
             model.train()
+        if pool is not None and step % args.pool_refresh == 0:
+            args._pool_size = pool.refresh()
         timed_out = args.time_limit is not None and time.time() - t0 > args.time_limit
+        timed_out = timed_out or (args.stop_after is not None and step >= args.stop_after)
         if step % args.ckpt_every == 0 or step == args.iters or timed_out:
             args._elapsed = time.time() - t0 + elapsed0
             save_checkpoint(args.out / "last.pt", model, optim, sched, step, rng, best, args)

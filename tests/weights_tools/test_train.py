@@ -1,6 +1,7 @@
 import json
 
 import numpy as np
+import pytest
 import torch
 
 from bclfilter.loss import BCLNetLoss
@@ -56,3 +57,63 @@ def test_validation_writes_best_and_curves(tmp_path):
     best = torch.load(out / "best.pt", weights_only=True)
     assert best["step"] == 2 and "mAP5" in best["val"]
     assert (out / "curves.png").stat().st_size > 1000
+
+
+# ----------------------------------------------------------------------------- data v2
+
+
+def _v2_args(pool_dir, out, extra=()):
+    return build_parser().parse_args(
+        SMALL + ["--data", "v2", "--pool-dir", str(pool_dir), "--pool-variant", "tiny",
+                 "--pool-seed", "5", "--n-range", "48", "96", "--rendered-share", "0.5",
+                 "--val-every", "0", "--pool-refresh", "2", "--threads", "1",
+                 "--out", str(out), *extra])
+
+
+def test_v2_resume_is_exact(tmp_path):
+    """N steps, stop, --resume, M more steps == N + M steps straight: the parameters match
+    bitwise (one thread), and the loss curve and pool size too."""
+    from bclfilter.data.pool import fill_pool
+
+    pool = tmp_path / "pool"
+    fill_pool(pool, 2, seed=5, variant="tiny", shard_size=2)
+    full, part = tmp_path / "full", tmp_path / "part"
+    threads = torch.get_num_threads()
+    try:
+        torch.manual_seed(0)
+        train(_v2_args(pool, full, ["--iters", "4"]))
+        torch.manual_seed(1)  # the resumed run must not depend on the process's torch state
+        res = train(_v2_args(pool, part, ["--iters", "4", "--stop-after", "2"]))
+        assert res["stopped_early"] and res["step"] == 2
+        ck = torch.load(part / "last.pt", weights_only=True)
+        assert ck["step"] == 2 and ck["pool_size"] == 2
+        torch.manual_seed(2)
+        res = train(_v2_args(pool, part, ["--iters", "4", "--resume", str(part / "last.pt")]))
+        assert res["step"] == 4
+    finally:
+        torch.set_num_threads(threads)
+    rows = [[json.loads(x) for x in (d / "log.jsonl").read_text().splitlines()]
+            for d in (full, part)]
+    assert [r["loss"] for r in rows[0]] == [r["loss"] for r in rows[1]]
+    assert [r["n"] for r in rows[0]] == [r["n"] for r in rows[1]]
+    assert len({r["n"] for r in rows[0]}) > 1  # N changes from batch to batch
+    assert all(r["pool_size"] == 2 for r in rows[0])
+    assert rows[0][-1]["pairs_seen"] == 8 and rows[0][-1]["pairs_per_hour"] > 0
+    fa = torch.load(full / "last.pt", weights_only=True)
+    fb = torch.load(part / "last.pt", weights_only=True)
+    assert all(torch.equal(fa["model"][k], fb["model"][k]) for k in fa["model"])
+    assert fa["numpy_rng"] == fb["numpy_rng"]
+
+
+def test_v2_validates_on_suites_and_selects_by_their_mean(tmp_path):
+    out = tmp_path / "v"
+    train(build_parser().parse_args(
+        SMALL + ["--data", "v2", "--n-range", "48", "64", "--out", str(out), "--iters", "2",
+                 "--val-every", "2", "--val", "synthetic-tiny:2,synthetic-tiny:3,no-such-suite"]))
+    rows = [json.loads(x) for x in (out / "log.jsonl").read_text().splitlines()]
+    val = [r for r in rows if r["kind"] == "val"][-1]
+    assert "no-such-suite/mAP5" not in val  # missing suites are skipped
+    parts = [val["synthetic-tiny:2/mAP5"], val["synthetic-tiny:3/mAP5"]]
+    assert val["mAP5"] == pytest.approx(np.mean(parts))
+    best = torch.load(out / "best.pt", weights_only=True)
+    assert best["val"]["mAP5"] == pytest.approx(val["mAP5"])
