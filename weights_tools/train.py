@@ -321,6 +321,8 @@ def train(args: argparse.Namespace) -> dict:
             pool = PoolReader(args.pool_dir)
             pool.refresh(ckpt.get("pool_size", 0) if ckpt else None)
         mix = MixConfig(n_range=tuple(args.n_range), rendered_share=args.rendered_share)
+        if args.compile is None:  # N changes every batch: a compiled step would keep recompiling
+            args.compile = False
         draw = v2_source(args.batch, mix, pool)
     else:
         draw = synthetic_source(args.n, args.batch, args.scene)

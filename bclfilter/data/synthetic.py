@@ -451,7 +451,7 @@ def symmetric_epipolar_distance(x1: np.ndarray, x2: np.ndarray, E: np.ndarray) -
 
 
 def _normalise(kp: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """``(N, 2)`` pixels -> normalised coordinates (:func:`bclfilter.geometry.normalize_keypoints`)."""
+    """``(N, 2)`` pixels -> normalised (:func:`bclfilter.geometry.normalize_keypoints`)."""
     kp = torch.from_numpy(np.ascontiguousarray(kp, dtype=np.float64))
     K = torch.from_numpy(np.ascontiguousarray(K, dtype=np.float64))
     return _geometry.normalize_keypoints(kp, K).numpy()

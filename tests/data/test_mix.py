@@ -17,7 +17,6 @@ from bclfilter.data.mix import (
     scenario_config,
 )
 from bclfilter.data.synthetic import (
-    INLIER,
     UNIFORM,
     SyntheticConfig,
     generate_pair,
