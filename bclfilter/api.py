@@ -27,8 +27,13 @@ Decisions (the OpenCV documentation is silent on a learned filter, so these are 
   fallback covers fewer than ``model.config.min_correspondences`` (32) points and a
   degenerate network result.
 * ``E`` is always one ``(3, 3)`` float64 solution (OpenCV may stack several as ``(3k, 3)``),
-  with unit Frobenius norm; ``mask`` is ``(N, 1)`` uint8 of 0/1. If even the fallback finds no
-  model, ``E`` is ``None`` and ``mask`` all zeros (with a warning).
+  projected onto the essential manifold (singular values ``(1, 1, 0) / sqrt 2``, unit
+  Frobenius norm) whichever estimator made it, and ``mask`` (``(N, 1)`` uint8 of 0/1) is the
+  inlier test under that projected ``E``. If even the fallback finds no model, ``E`` is
+  ``None`` and ``mask`` all zeros (with a warning).
+* Degenerate data (one image's inliers at one location or on a line, or all inliers fitting a
+  rotation: the same view twice, pure rotation) gives the result WITH a ``BCLFilterWarning``
+  and ``info["degenerate"]`` saying why (``None`` otherwise): ``E`` is not determined there.
 * Bad input raises ``ValueError`` (shapes, sizes, values) or ``TypeError`` (types), naming
   what was expected and what was given. Fewer than 5 points raise in ``find_essential_bcl``
   (as OpenCV does); ``filter_matches`` returns an empty result for them (a filter that can
@@ -48,9 +53,12 @@ import cv2
 import numpy as np
 import torch
 
+from . import _checks
+from .devices import resolve_device
 from .model import BCLNet
 from .pipeline import CANDIDATES, PipelineResult, PixelFrameBackend, estimate_normalized_batch
-from .weights import WeightsError, default_weights_path, load_model
+from .pipeline import essential_projection, verify
+from .weights import ENV_VAR, WeightsError, default_weights_path, load_model
 
 __all__ = ["BCLFilter", "BCLFilterWarning", "filter_matches", "find_essential_bcl",
            "intrinsics_from_image_size"]
@@ -88,8 +96,7 @@ def _caller_level() -> int:
 def _numeric_array(name: str, value, expected: str) -> np.ndarray:
     if isinstance(value, (str, bytes)):
         raise TypeError(f"{name} must be {expected} of real numbers, got {type(value).__name__}")
-    if isinstance(value, torch.Tensor):
-        value = value.detach().cpu().numpy()
+    value = _checks.plain_array_input(name, value)
     try:
         arr = np.asarray(value)
     except (ValueError, TypeError) as exc:  # ragged nested lists
@@ -248,6 +255,9 @@ def intrinsics_from_image_size(width: int, height: int, fov_deg: float | None = 
         if fov >= 180:
             raise ValueError(f"fov_deg must lie in (0, 180), got {fov_deg!r}")
         f = max(w, h) / 2.0 / math.tan(math.radians(fov) / 2.0)
+    if not math.isfinite(f) or not math.isfinite(w * h):
+        raise ValueError(f"width={width!r}, height={height!r}, fov_deg={fov_deg!r} give a "
+                         f"non-finite focal length {f!r}")
     return np.array([[f, 0.0, (w - 1) / 2.0], [0.0, f, (h - 1) / 2.0], [0.0, 0.0, 1.0]])
 
 
@@ -316,8 +326,9 @@ class BCLFilter:
             if model.training:
                 raise ValueError("model is in training mode (BatchNorm would use batch "
                                  "statistics); call model.eval() first")
+            _checks.finite_model(model)
             if device is not None:
-                model = model.to(device)  # in place, as nn.Module.to does
+                model = model.to(resolve_device(device))  # in place, as nn.Module.to does
             self.model, self.weights = model, "given model"
         elif weights is not None:
             self.model, self.weights = load_model(weights, device=device), str(weights)
@@ -326,6 +337,10 @@ class BCLFilter:
             try:
                 self.model, self.weights = load_model(path, device=device), str(path)
             except WeightsError as exc:
+                # One rule: weights the user named ($BCLFILTER_WEIGHTS) or a shipped file that
+                # is there but bad must load; only an install without the file falls back.
+                if os.environ.get(ENV_VAR) or os.path.lexists(path):
+                    raise
                 self.model, self.weights = None, None
                 self.no_model_reason = (f"no trained BCLNet weights ({exc}); USAC_MAGSAC on all "
                                         f"points instead")
@@ -348,17 +363,30 @@ class BCLFilter:
         if self.model is None:
             warnings.warn(f"bclfilter: {self.no_model_reason}", BCLFilterWarning,
                           stacklevel=_caller_level())
-        for r in results:
+        for r, p in zip(results, prepared):
+            p["degenerate"] = None
             if r.E is None:
                 warnings.warn(f"bclfilter: no essential matrix found ({r.fallback})",
                               BCLFilterWarning, stacklevel=_caller_level())
+                continue
+            # Every returned E is essential (singular values (1, 1, 0) / sqrt 2), whichever
+            # estimator made it; the mask is recomputed so that it agrees with this E.
+            r.E = essential_projection(r.E)
+            r.inliers = verify(r.E, p["x1n"], p["x2n"], p["threshold_n"])
+            p["degenerate"] = _checks.degeneracy(p["x1n"], p["x2n"], r.inliers,
+                                                 p["threshold_n"])
+            if p["degenerate"]:
+                warnings.warn(f"bclfilter: degenerate data, the essential matrix is not "
+                              f"determined: {p['degenerate']}", BCLFilterWarning,
+                              stacklevel=_caller_level())
         return results
 
     def _info(self, r: PipelineResult, prep: dict) -> dict:
         return {"probabilities": r.probabilities, "kept": r.kept, "candidates": r.candidates,
                 "num_inliers": r.num_inliers, "backend": r.backend, "fallback": r.fallback,
                 "timings": r.timings, "threshold_normalized": prep["threshold_n"],
-                "focal_mean": prep["focal"], "weights": self.weights}
+                "focal_mean": prep["focal"], "weights": self.weights,
+                "degenerate": prep.get("degenerate")}
 
     @staticmethod
     def _prepare(points1, points2, K1, K2, dist1, dist2, threshold, n_min: int = 5) -> dict:
@@ -368,7 +396,8 @@ class BCLFilter:
         d1, d2 = _dist("distCoeffs1", dist1), _dist("distCoeffs2", dist2)
         thr = _positive("threshold", threshold)
         f = _mean_focal(K1, K2)
-        return {"x1n": _normalise(p1, K1, d1), "x2n": _normalise(p2, K2, d2),
+        return {"x1n": _checks.normalised_points("points1", _normalise(p1, K1, d1)),
+                "x2n": _checks.normalised_points("points2", _normalise(p2, K2, d2)),
                 "threshold_n": thr / f, "focal": f, "n": len(p1)}
 
     @staticmethod
@@ -427,7 +456,7 @@ class BCLFilter:
     def _estimate(self, pairs, distCoeffs1, distCoeffs2, chosen, threshold, prob, maxIters,
                   return_info, _mask=None) -> list:
         prob = _positive("prob", prob, below_one=True)
-        max_iters = _positive("maxIters", maxIters, integer=True)
+        max_iters = _checks.max_iters(maxIters)
         prepared = []
         for i, pair in enumerate(pairs):
             if not isinstance(pair, (tuple, list)) or len(pair) not in (3, 4):
@@ -438,12 +467,7 @@ class BCLFilter:
             K2 = rest[0] if rest else None
             prepared.append(self._prepare(p1, p2, K1, K2, distCoeffs1, distCoeffs2, threshold))
         if _mask is not None:
-            n = prepared[0]["n"]
-            if not isinstance(_mask, np.ndarray):
-                raise TypeError(f"mask must be a numpy array to write into, got "
-                                f"{type(_mask).__name__}")
-            if _mask.size != n:
-                raise ValueError(f"mask must have N = {n} elements, got shape {_mask.shape}")
+            _checks.writable_mask(_mask, prepared[0]["n"])
         results = self._run(prepared, chosen, prob, max_iters)
         out = []
         for r, prep in zip(results, prepared):
@@ -482,7 +506,7 @@ class BCLFilter:
         (``K2`` may be ``None`` or left out); one result per item, equal to the per-pair one."""
         chosen = _resolve_refine(_UNSET, self.refine if refine is _UNSET else refine)
         prob = _positive("prob", prob, below_one=True)
-        max_iters = _positive("maxIters", maxIters, integer=True)
+        max_iters = _checks.max_iters(maxIters)
         parsed, prepared, slots = [], [], []
         for i, item in enumerate(items):
             if not isinstance(item, (tuple, list)) or len(item) not in (4, 5):
@@ -534,7 +558,7 @@ def _matches(matches, n1: int, n2: int):
     """Index pairs ``(M, 2)`` of the matches and a function rebuilding the input type from a
     keep mask ``(M,)``."""
     if isinstance(matches, np.ndarray) or isinstance(matches, torch.Tensor):
-        arr = matches.detach().cpu().numpy() if isinstance(matches, torch.Tensor) else matches
+        arr = _checks.plain_array_input("matches", matches)
         if arr.dtype.kind not in "iu":
             raise TypeError(f"match index arrays must be integers, got dtype {arr.dtype}")
         if arr.ndim != 2 or arr.shape[1] != 2:
@@ -701,6 +725,7 @@ def find_essential_bcl(points1, points2, *args, refine="method", model: BCLNet |
         params = a["params"]
         if not isinstance(params, cv2.UsacParams):
             raise TypeError(f"params must be a cv2.UsacParams, got {type(params).__name__}")
+        _checks.usac_params(params)
         focal = _mean_focal(_camera("cameraMatrix1", a["cameraMatrix1"]),
                             _camera("cameraMatrix2", a["cameraMatrix2"]))
         chosen = (_UsacParamsBackend(params, focal)

@@ -7,12 +7,17 @@
     bclfilter bench --speed ...    the speed benchmark (benchmarks/speed.py, source checkout)
 
 Messages for people go to stderr, so ``bclfilter match ... > out.json`` stays clean JSON.
+A user error (bad flag value, unreadable file, bad input data) ends with one line
+``bclfilter: error: ...`` on stderr and exit status 2, checked before the computation where
+it can be; ``BCLFILTER_DEBUG=1`` shows the traceback instead.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -225,7 +230,12 @@ def _load_K(path: str, name: str) -> np.ndarray:
     if K.size != 9:
         raise SystemExit(f"bclfilter: {name} file {path} must hold a 3x3 matrix (9 numbers), "
                          f"got {K.size}")
-    return K.reshape(3, 3)
+    from .api import _camera
+
+    try:
+        return _camera(name, K.reshape(3, 3))
+    except ValueError as exc:
+        raise SystemExit(f"bclfilter: {name} file {path}: {exc}") from None
 
 
 def _intrinsics(args, img1, img2):
@@ -237,7 +247,7 @@ def _intrinsics(args, img1, img2):
         K1 = _load_K(args.K, "--K")
         K2 = _load_K(args.K2, "--K2") if args.K2 else K1
         return K1, K2, "file"
-    if args.focal:
+    if args.focal is not None:
         def k(img):
             h, w = img.shape[:2]
             cx, cy = args.pp if args.pp else ((w - 1) / 2, (h - 1) / 2)
@@ -253,8 +263,12 @@ def _intrinsics(args, img1, img2):
 
 
 def _npz_matches(path: str):
-    data = np.load(path)
-    keys = set(data.files)
+    try:
+        data = np.load(path)
+        keys = set(data.files)
+    except Exception as exc:  # noqa: BLE001 - numpy raises many types for a bad file
+        raise SystemExit(f"bclfilter: cannot read {path} as an npz file: "
+                         f"{type(exc).__name__}: {exc}") from None
     for need in ("keypoints1", "keypoints2"):
         if need not in keys:
             raise SystemExit(f"bclfilter: {path} needs arrays 'keypoints1', 'keypoints2' and "
@@ -270,6 +284,59 @@ def _npz_matches(path: str):
                      f"'descriptors1'/'descriptors2'")
 
 
+def _check_args(args: argparse.Namespace) -> None:
+    """Every flag value in range and every output path writable, before any work."""
+    from . import _checks
+    from .devices import resolve_device
+
+    def positive(flag, v, *, whole=False, top=math.inf):
+        if v is None:
+            return
+        if not (math.isfinite(v) and 0 < v <= top) or (whole and v != int(v)):
+            rng = f"in (0, {top:g}]" if math.isfinite(top) else "positive and finite"
+            raise SystemExit(f"bclfilter: {flag} must be {rng}, got {v}")
+
+    if getattr(args, "K2", None) and not args.K:
+        raise SystemExit("bclfilter: --K2 needs --K (the first camera) too")
+    if getattr(args, "pp", None) and getattr(args, "focal", None) is None and not args.K:
+        raise SystemExit("bclfilter: --pp needs --focal")
+    positive("--threshold", args.threshold)
+    positive("--max-iters", args.max_iters, whole=True, top=_checks.MAX_ITERS)
+    positive("--threads", args.threads, whole=True)
+    positive("--n-features", args.n_features, whole=True)
+    positive("--focal", getattr(args, "focal", None))
+    fov = getattr(args, "fov", None)
+    if fov is not None and not 0 < fov < 180:
+        raise SystemExit(f"bclfilter: --fov must lie in (0, 180) degrees, got {fov}")
+    pp = getattr(args, "pp", None)
+    if pp is not None and not all(math.isfinite(v) for v in pp):
+        raise SystemExit(f"bclfilter: --pp must be two finite numbers, got {pp}")
+    try:
+        resolve_device(args.device)
+    except (ValueError, TypeError) as exc:
+        raise SystemExit(f"bclfilter: --device: {exc}") from None
+    for flag in ("json", "viz", "out"):
+        target = getattr(args, flag, None)
+        if not target:
+            continue
+        target = Path(target)
+        if target.is_dir():
+            raise SystemExit(f"bclfilter: --{flag} {target} is a directory; give a file name")
+        parent = target.parent if str(target.parent) else Path(".")
+        if not parent.is_dir():
+            raise SystemExit(f"bclfilter: --{flag} {target}: directory {parent} does not exist")
+        if not os.access(parent, os.W_OK):
+            raise SystemExit(f"bclfilter: --{flag} {target}: directory {parent} is not "
+                             f"writable")
+    for flag in ("image1", "image2", "npz", "K", "K2", "weights"):
+        src = getattr(args, flag, None)
+        if src and not Path(src).is_file():
+            what = "is a directory" if Path(src).is_dir() else (
+                "is not a regular file" if Path(src).exists() else "does not exist")
+            name = flag if flag.startswith("image") else f"--{flag}"
+            raise SystemExit(f"bclfilter: {name} {src} {what}")
+
+
 def _match(args: argparse.Namespace) -> int:
     import warnings
 
@@ -277,17 +344,18 @@ def _match(args: argparse.Namespace) -> int:
 
     from .api import BCLFilterWarning
 
+    _check_args(args)
     if args.threads:
         torch.set_num_threads(args.threads)
     img1, img2 = _read_image(args.image1), _read_image(args.image2)
     K1, K2, source = _intrinsics(args, img1, img2)
+    filt, base = _make_filter(args)  # a bad --weights file fails before the matching
     if args.npz:
         kp1, kp2, idx = _npz_matches(args.npz)
         features = f"npz:{args.npz}"
     else:
         kp1, kp2, idx = _sift_matches(img1, img2, args.features, args.n_features)
         features = f"{args.features} ({args.n_features})"
-    filt, base = _make_filter(args)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", BCLFilterWarning)
         kept, info = filt.filter_matches(kp1, kp2, idx, K1, K2, threshold=args.threshold,
@@ -425,12 +493,32 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _user_error(exc: BaseException) -> int:
+    """One line on stderr, exit status 2 (argparse's convention for usage errors)."""
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    if not text.startswith("bclfilter"):
+        text = f"bclfilter: error: {text}"
+    _say(text)
+    return 2
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    if argv and argv[0] == "bench":
-        return _bench(argv[1:])
-    args = build_parser().parse_args(argv)
-    return args.func(args)
+    try:
+        if argv and argv[0] == "bench":
+            return _bench(argv[1:])
+        args = build_parser().parse_args(argv)
+        if args.func is _demo:
+            _check_args(args)
+        return args.func(args)
+    except SystemExit as exc:
+        if isinstance(exc.code, str) and not os.environ.get("BCLFILTER_DEBUG"):
+            return _user_error(exc.code)
+        raise
+    except (ValueError, TypeError, OSError) as exc:  # bad input reported by the library
+        if os.environ.get("BCLFILTER_DEBUG"):
+            raise
+        return _user_error(exc)
 
 
 if __name__ == "__main__":

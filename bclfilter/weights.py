@@ -7,19 +7,27 @@
 Files are read with ``torch.load(weights_only=True)`` and loaded with strict keys. Accepted
 contents: a bare state dict (bclfilter or official key names, fp16 or fp32), or a dict holding
 one under ``"model"`` (our training checkpoints) or ``"state_dict"`` (the official layout).
+
+Integrity: a file whose metadata holds ``"sha256"`` (``weights_tools/export_weights.py``
+writes it; the shipped file must have it) is checked against ``state_digest`` of its tensors;
+every floating tensor must be finite; the config is range-checked (``BCLNetConfig``) before the
+network is built. Any failure is a ``WeightsError`` naming the file.
 """
 
 from __future__ import annotations
 
+import hashlib
 import os
+import stat
 from pathlib import Path
 
 import torch
 
+from .devices import resolve_device
 from .model import BCLNet, BCLNetConfig, from_official
 
 __all__ = ["DEFAULT_WEIGHTS", "ENV_VAR", "WeightsError", "default_weights_path",
-           "load_model", "load_state_dict"]
+           "load_model", "load_state_dict", "state_digest"]
 
 #: The weights shipped in the package (trained by bclfilter on generated data; model card
 #: next to the file).
@@ -38,15 +46,62 @@ def default_weights_path() -> Path:
     return Path(env) if env else DEFAULT_WEIGHTS
 
 
+def state_digest(state: dict[str, torch.Tensor]) -> str:
+    """SHA-256 (hex) of a state dict as stored: for each key in sorted order, the key, the
+    dtype, the shape and the tensor's raw bytes. Independent of the file's zip/pickle layout."""
+    h = hashlib.sha256()
+    for key in sorted(state):
+        t = state[key].detach().cpu().contiguous()
+        h.update(f"{key}\0{t.dtype}\0{tuple(t.shape)}\0".encode())
+        h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes())
+    return h.hexdigest()
+
+
+def _check_is_regular_file(path: Path) -> None:
+    """Name what is at ``path`` when it is not a readable regular file (never opens a FIFO)."""
+    try:
+        mode = os.stat(path).st_mode
+    except FileNotFoundError:
+        raise WeightsError(f"weights file not found: {path}") from None
+    except OSError as exc:
+        raise WeightsError(f"cannot access weights file {path}: {exc}") from None
+    if stat.S_ISDIR(mode):
+        raise WeightsError(f"weights path {path} is a directory, not a weights file")
+    if not stat.S_ISREG(mode):
+        kind = ("a FIFO (named pipe)" if stat.S_ISFIFO(mode) else
+                "a character device" if stat.S_ISCHR(mode) else
+                "a block device" if stat.S_ISBLK(mode) else
+                "a socket" if stat.S_ISSOCK(mode) else "not a regular file")
+        raise WeightsError(f"weights path {path} is {kind}, not a weights file")
+    if not os.access(path, os.R_OK):
+        raise WeightsError(f"weights file {path} is not readable (permissions)")
+
+
+def _check_integrity(path: Path, state: dict[str, torch.Tensor], meta: dict) -> None:
+    expected = meta.get("sha256")
+    if expected is None:
+        if path.resolve() == DEFAULT_WEIGHTS.resolve():
+            raise WeightsError(f"{path}: the shipped weights file carries no SHA-256 digest; "
+                               f"the install is damaged (reinstall bclfilter)")
+    elif not isinstance(expected, str) or state_digest(state) != expected:
+        raise WeightsError(f"{path}: SHA-256 of the tensors does not match the digest stored "
+                           f"in the file: the file is corrupt (re-download or re-export it)")
+    for key, value in state.items():
+        if value.is_floating_point() and not bool(torch.isfinite(value).all()):
+            bad = int((~torch.isfinite(value)).sum())
+            raise WeightsError(f"{path}: tensor {key} holds {bad} NaN/inf values of "
+                               f"{value.numel()}; refusing to load non-finite weights")
+
+
 def load_state_dict(path: str | os.PathLike) -> tuple[dict[str, torch.Tensor], dict]:
     """Read a weights file: ``(state_dict as stored, metadata dict)``.
 
     Raises:
-        WeightsError: missing file, not a torch file, or no state dict inside.
+        WeightsError: missing file, a directory / FIFO / device, not a torch file, no state
+            dict inside, a SHA-256 mismatch, or non-finite tensors.
     """
     path = Path(path)
-    if not path.is_file():
-        raise WeightsError(f"weights file not found: {path}")
+    _check_is_regular_file(path)
     try:
         obj = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # noqa: BLE001 - torch raises many types for a bad file
@@ -65,6 +120,7 @@ def load_state_dict(path: str | os.PathLike) -> tuple[dict[str, torch.Tensor], d
             isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in obj.items()):
         raise WeightsError(f"{path} holds no state dict (expected a dict of tensors, or one "
                            f"under 'model' or 'state_dict'), got {type(obj).__name__}")
+    _check_integrity(path, obj, meta)
     return obj, meta
 
 
@@ -82,21 +138,27 @@ def load_model(path: str | os.PathLike | None = None, *, device: str | torch.dev
 
     Args:
         path: weights file; default ``$BCLFILTER_WEIGHTS`` or the shipped file.
-        device: where to put the model (default CPU).
+        device: where to put the model (default CPU; ``"auto"``, ``"cuda:1"``, ... as in
+            ``bclfilter.devices.resolve_device``).
         config: model config; default: outdoor, with the cluster count read from the weights.
     Raises:
         WeightsError: missing, corrupt or mismatched file (the message lists missing and
-            unexpected keys or the shape mismatch).
+            unexpected keys or the shape mismatch), an out-of-range config in the file.
+        ValueError: a device this machine does not have.
     """
+    target = resolve_device("cpu" if device is None else device)  # fail before reading
     path = Path(path) if path is not None else default_weights_path()
     state, meta = load_state_dict(path)
     if config is None:
         cfg = meta.get("config") or {}
-        if isinstance(cfg, dict) and cfg:
-            config = BCLNetConfig.from_dict(cfg)
-        else:
-            clusters = _clusters_of(state)
-            config = BCLNetConfig(clusters=clusters) if clusters else BCLNetConfig()
+        try:
+            if isinstance(cfg, dict) and cfg:
+                config = BCLNetConfig.from_dict(cfg)
+            else:
+                clusters = _clusters_of(state)
+                config = BCLNetConfig(clusters=clusters) if clusters else BCLNetConfig()
+        except (ValueError, TypeError) as exc:
+            raise WeightsError(f"{path}: invalid model config in the file: {exc}") from None
     model = BCLNet(config)
     state = {k.removeprefix("module."): v for k, v in state.items()}
     ours = model.state_dict()
@@ -114,4 +176,4 @@ def load_model(path: str | os.PathLike | None = None, *, device: str | torch.dev
         raise
     except (RuntimeError, KeyError, ValueError) as exc:
         raise WeightsError(f"{path} does not fit BCLNet({config}): {exc}") from exc
-    return model.to(device or "cpu").eval()
+    return model.to(target).eval()

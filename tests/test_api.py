@@ -198,7 +198,8 @@ def test_two_cameras_threshold_uses_the_mean_focal(scene, model):
 
 
 def test_no_weights_falls_back_with_a_warning(scene, monkeypatch, tmp_path):
-    monkeypatch.setenv("BCLFILTER_WEIGHTS", str(tmp_path / "missing.pt"))
+    monkeypatch.delenv("BCLFILTER_WEIGHTS", raising=False)
+    monkeypatch.setattr(bclfilter.weights, "DEFAULT_WEIGHTS", tmp_path / "missing.pt")
     monkeypatch.setattr(api, "_DEFAULT_FILTERS", {})
     with pytest.warns(BCLFilterWarning, match="no trained BCLNet weights"):
         E, mask, info = bclfilter.find_essential_bcl(scene["p1"], scene["p2"], scene["K"],
@@ -390,7 +391,8 @@ def test_bclfilter_repr_and_attributes(model):
 
 
 def test_warning_points_at_the_caller(scene, monkeypatch, tmp_path):
-    monkeypatch.setenv("BCLFILTER_WEIGHTS", str(tmp_path / "missing.pt"))
+    monkeypatch.delenv("BCLFILTER_WEIGHTS", raising=False)
+    monkeypatch.setattr(bclfilter.weights, "DEFAULT_WEIGHTS", tmp_path / "missing.pt")
     monkeypatch.setattr(api, "_DEFAULT_FILTERS", {})
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from bclfilter import cli
+from bclfilter import cli, weights
 
 LEUVEN = cli.ASSETS
 
@@ -15,8 +15,10 @@ LEUVEN = cli.ASSETS
 @pytest.fixture(autouse=True)
 def _one_thread_no_weights(monkeypatch, tmp_path):
     torch.set_num_threads(1)
-    # the tests must not depend on whether trained weights are installed
-    monkeypatch.setenv("BCLFILTER_WEIGHTS", str(tmp_path / "no-weights.pt"))
+    # the tests must not depend on whether trained weights are installed (an install without
+    # the shipped file; $BCLFILTER_WEIGHTS naming a missing file is an error now)
+    monkeypatch.delenv("BCLFILTER_WEIGHTS", raising=False)
+    monkeypatch.setattr(weights, "DEFAULT_WEIGHTS", tmp_path / "no-weights.pt")
 
 
 def test_demo_without_weights_says_so_and_draws(capsys, tmp_path):
@@ -85,14 +87,16 @@ def test_match_image_size_approximation_is_announced(capsys):
 
 @pytest.mark.parametrize("extra,msg", [(["--K2", "x.txt"], "--K2 needs --K"),
                                        (["--pp", "1", "2"], "--pp needs --focal")])
-def test_match_flag_errors(extra, msg):
-    with pytest.raises(SystemExit, match=msg):
-        cli.main(["match", str(LEUVEN / "leuvenA.jpg"), str(LEUVEN / "leuvenB.jpg"), *extra])
+def test_match_flag_errors(extra, msg, capsys):  # user errors: one line, exit status 2
+    assert cli.main(["match", str(LEUVEN / "leuvenA.jpg"), str(LEUVEN / "leuvenB.jpg"),
+                     *extra]) == 2
+    assert msg in capsys.readouterr().err
 
 
-def test_match_unreadable_image(tmp_path):
-    with pytest.raises(SystemExit, match="could not read an image"):
-        cli.main(["match", str(tmp_path / "none.jpg"), str(LEUVEN / "leuvenB.jpg")])
+def test_match_unreadable_image(tmp_path, capsys):
+    (tmp_path / "none.jpg").write_bytes(b"not an image")
+    assert cli.main(["match", str(tmp_path / "none.jpg"), str(LEUVEN / "leuvenB.jpg")]) == 2
+    assert "could not read an image" in capsys.readouterr().err
 
 
 def test_bench_is_wired_lazily(capsys, tmp_path):

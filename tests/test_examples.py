@@ -38,8 +38,14 @@ def test_every_example_is_tested():
 @pytest.mark.parametrize("name", sorted(CASES))
 def test_example_runs_without_weights(name, tmp_path):
     args, expected = CASES[name]
-    out = subprocess.run([sys.executable, str(EXAMPLES / name), *args], capture_output=True,
-                         text=True, timeout=120, env=_env(tmp_path / "missing.pt"), cwd=tmp_path)
+    # an install without the shipped file ($BCLFILTER_WEIGHTS naming a missing file raises)
+    driver = ("import pathlib, runpy, sys\nimport bclfilter.weights as w\n"
+              f"w.DEFAULT_WEIGHTS = pathlib.Path({str(tmp_path / 'missing.pt')!r})\n"
+              f"sys.argv = [{name!r}, *{args!r}]\n"
+              f"runpy.run_path({str(EXAMPLES / name)!r}, run_name='__main__')\n")
+    env = {k: v for k, v in os.environ.items() if k != "BCLFILTER_WEIGHTS"}
+    out = subprocess.run([sys.executable, "-c", driver], capture_output=True, text=True,
+                         timeout=120, env=dict(env, OMP_NUM_THREADS="1"), cwd=tmp_path)
     assert out.returncode == 0, out.stderr[-3000:]
     for text in expected:
         assert text in out.stdout, out.stdout

@@ -8,6 +8,12 @@ loads with ``torch.load(weights_only=True)`` (``bclfilter.load_model``). BatchNo
 stay int64; every float tensor is stored as float16 and widened again on load. The export
 checks that the fp16 round trip changes the network's output by little on a fixed input and
 prints the difference.
+
+Integrity: ``meta["sha256"]`` is ``bclfilter.weights.state_digest`` of the stored (fp16) state
+dict, checked by every load. ``--add-digest FILE`` adds (or renews) it in an existing file and
+keeps its tensors bit-identical:
+
+    python -m weights_tools.export_weights --add-digest bclfilter/weights/bclnet_outdoor_synth_v1.pt
 """
 
 from __future__ import annotations
@@ -19,7 +25,7 @@ from pathlib import Path
 import torch
 
 from bclfilter.model import BCLNet, BCLNetConfig
-from bclfilter.weights import load_model
+from bclfilter.weights import load_model, state_digest
 
 
 def export(checkpoint: Path, out: Path, log: Path | None = None, note: str = "") -> dict:
@@ -45,6 +51,7 @@ def export(checkpoint: Path, out: Path, log: Path | None = None, note: str = "")
             meta["log_last_step"] = int(train_rows[-1]["step"])
             meta["log_wall_time_s"] = float(train_rows[-1]["time"])
     out.parent.mkdir(parents=True, exist_ok=True)
+    meta["sha256"] = state_digest(half)
     torch.save({"model": half, "config": config.to_dict(), "meta": meta}, out)
 
     # The fp16 round trip must not change the network's decisions much.
@@ -59,15 +66,39 @@ def export(checkpoint: Path, out: Path, log: Path | None = None, note: str = "")
     return meta
 
 
+def add_digest(path: Path, out: Path | None = None) -> str:
+    """Store ``state_digest`` of the file's state dict in its ``meta["sha256"]`` (written to
+    ``out``, default in place); tensors, config and the other metadata are kept as they are.
+    Returns the digest."""
+    obj = torch.load(path, map_location="cpu", weights_only=True)
+    if not isinstance(obj, dict) or not isinstance(obj.get("model"), dict):
+        raise ValueError(f"{path}: expected an exported weights file {{'model', 'config', "
+                         f"'meta'}}, got {type(obj).__name__} with keys "
+                         f"{sorted(obj) if isinstance(obj, dict) else '-'}")
+    digest = state_digest(obj["model"])
+    meta = dict(obj.get("meta") or {})
+    meta["sha256"] = digest
+    obj["meta"] = meta
+    torch.save(obj, out or path)
+    return digest
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m weights_tools.export_weights",
                                 description=__doc__.splitlines()[0])
-    p.add_argument("checkpoint", type=Path)
+    p.add_argument("checkpoint", type=Path, nargs="?")
+    p.add_argument("--add-digest", type=Path, metavar="FILE",
+                   help="add the SHA-256 digest to an exported FILE in place (no checkpoint)")
     p.add_argument("--out", type=Path,
                    default=Path("bclfilter/weights/bclnet_outdoor_synth_v1.pt"))
     p.add_argument("--log", type=Path, help="the run's log.jsonl (for samples and wall time)")
     p.add_argument("--note", default="")
     args = p.parse_args(argv)
+    if args.add_digest is not None:
+        print(f"{args.add_digest}: sha256 {add_digest(args.add_digest)}")
+        return 0
+    if args.checkpoint is None:
+        p.error("give a checkpoint to export, or --add-digest FILE")
     meta = export(args.checkpoint, args.out, args.log, args.note)
     print(json.dumps(meta, indent=2))
     return 0

@@ -3,8 +3,49 @@
 from __future__ import annotations
 
 import dataclasses
+import math
+import numbers
 from dataclasses import dataclass
 from typing import Any, Mapping
+
+
+#: Sane upper bounds (far above the paper's values) so that a bad config fails with a
+#: ValueError instead of trying to allocate gigabytes.
+LIMITS = {"channels": 1024, "clusters": 4096, "knn": 128, "groups": 128, "heads": 64,
+          "reduction": 1024}
+
+
+def _check_ranges(cfg) -> None:
+    """Types and ranges of every field (ValueError / TypeError naming the field)."""
+    def whole(name, v):
+        if isinstance(v, bool) or not isinstance(v, numbers.Integral) and not (
+                isinstance(v, numbers.Real) and math.isfinite(v) and float(v).is_integer()):
+            raise TypeError(f"BCLNetConfig.{name} must be a whole number, got "
+                            f"{type(v).__name__} {v!r}")
+        iv = int(v)
+        top = LIMITS[name.split("[")[0]]
+        if not 1 <= iv <= top:
+            raise ValueError(f"BCLNetConfig.{name} must lie in [1, {top}], got {v!r}")
+        return iv
+
+    for name in ("channels", "clusters", "heads", "reduction"):
+        whole(name, getattr(cfg, name))
+    if int(cfg.channels) % 4 != 0:
+        raise ValueError(f"BCLNetConfig.channels must be a multiple of 4, got {cfg.channels}")
+    for name in ("knn", "groups"):
+        v = getattr(cfg, name)
+        if isinstance(v, (str, bytes)) or not hasattr(v, "__len__") or len(v) != 2:
+            raise ValueError(f"BCLNetConfig.{name} needs one entry per pruning module (2), "
+                             f"got {v!r}")
+        for i, k in enumerate(v):
+            whole(f"{name}[{i}]", k)
+    for name in ("ratio", "inlier_threshold"):
+        v = getattr(cfg, name)
+        if isinstance(v, bool) or not isinstance(v, numbers.Real) or not math.isfinite(v):
+            raise TypeError(f"BCLNetConfig.{name} must be a finite real number, got "
+                            f"{type(v).__name__} {v!r}")
+        if v <= 0:
+            raise ValueError(f"BCLNetConfig.{name} must be positive, got {v!r}")
 
 
 @dataclass(frozen=True)
@@ -35,6 +76,7 @@ class BCLNetConfig:
     inlier_threshold: float = 1e-4
 
     def __post_init__(self) -> None:
+        _check_ranges(self)  # before anything is built from these numbers
         object.__setattr__(self, "knn", tuple(int(k) for k in self.knn))
         object.__setattr__(self, "groups", tuple(int(g) for g in self.groups))
         if len(self.knn) != 2 or len(self.groups) != 2:
