@@ -36,7 +36,7 @@ from bclfilter.api import BCLFilterWarning
 from bclfilter.devices import resolve_device
 from bclfilter.weights import DEFAULT_WEIGHTS, ENV_VAR
 
-FAST = 5
+FAST = 10
 LONG = int(os.environ.get("BCLFILTER_FUZZ_EXAMPLES", "300"))
 K0 = np.array([[700.0, 0, 320], [0, 700, 240], [0, 0, 1]])
 TALLY = collections.Counter()
@@ -219,7 +219,7 @@ def hostile_points(draw):
     return p1, p2
 
 
-hostile_K = st.sampled_from(["good", "singular", "nan", "inf", "zero fx", "negative f",
+hostile_K = st.sampled_from(["good", "good", "good", "singular", "nan", "inf", "zero fx", "negative f",
                              "shape", "list", "tensor", "int", "huge f", "tiny f", "string",
                              "skew"])
 
@@ -239,6 +239,12 @@ scalar = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-
                    st.sampled_from([None, "1", True, 1e-300, 2**31, 2**31 - 1, 0.5, 1.0]))
 
 
+def mostly(value, hostile=scalar):
+    """The valid ``value`` two times in three, else a hostile one: so that the other
+    arguments' hostility is reached too."""
+    return st.one_of(st.just(value), st.just(value), hostile)
+
+
 # ------------------------------------------------------------------ find_essential_bcl
 
 
@@ -246,7 +252,7 @@ scalar = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-
       method=st.sampled_from([cv2.USAC_MAGSAC, cv2.RANSAC, cv2.LMEDS, cv2.USAC_PROSAC,
                               cv2.USAC_ACCURATE, 99, -1, "magsac", "poselib", "nonsense", None,
                               1.5]),
-      prob=scalar, threshold=scalar, max_iters=scalar)
+      prob=mostly(0.999), threshold=mostly(1.0), max_iters=mostly(500))
 def find_essential_args(points, K, method, prob, threshold, max_iters):
     p1, p2 = points
     n = p1.size // 2 if isinstance(p1, np.ndarray) and p1.dtype.kind in "fiu" else None
