@@ -119,7 +119,7 @@ def finite_model(model: torch.nn.Module) -> None:
 
 
 def degeneracy(x1n: np.ndarray, x2n: np.ndarray, inliers: np.ndarray,
-               threshold: float) -> str | None:
+               threshold: float, support: np.ndarray | None = None) -> str | None:
     """Why the geometry behind an estimate is degenerate, or ``None``.
 
     Looks at the inliers (all points when fewer than 5): spread below a tenth of the
@@ -128,10 +128,15 @@ def degeneracy(x1n: np.ndarray, x2n: np.ndarray, inliers: np.ndarray,
     pure rotation: the translation, hence E, is undetermined). Coplanar scenes with
     translation are not flagged (E is determined up to OpenCV's usual two-fold ambiguity).
 
+    Also degenerate: fewer than 5 inliers under the returned E (a five-point minimum).
+
     Args:
-        x1n, x2n: ``(N, 2)`` normalised points. inliers: ``(N,)`` bool. threshold: normalised.
+        x1n, x2n: ``(N, 2)`` normalised points. inliers: ``(N,)`` bool, under the returned E.
+        threshold: normalised. support: ``(N,)`` bool, the estimator's own inliers (before the
+            essential projection); default ``inliers``.
     """
-    sel = inliers if inliers.sum() >= 5 else np.ones(len(x1n), bool)
+    support = inliers if support is None else support | inliers
+    sel = support if support.sum() >= 5 else np.ones(len(x1n), bool)
     a, b = x1n[sel], x2n[sel]
     tol = 0.1 * threshold
     for name, x in (("points1", a), ("points2", b)):
@@ -142,7 +147,10 @@ def degeneracy(x1n: np.ndarray, x2n: np.ndarray, inliers: np.ndarray,
             return f"the {len(x)} {name} of the support are collinear"
     if len(a) >= 8:
         # in threshold units; USAC's sampler has a fixed seed, so this check is deterministic
-        H, fit = cv2.findHomography(a / threshold, b / threshold, cv2.USAC_DEFAULT, 2.0)
+        try:
+            H, fit = cv2.findHomography(a / threshold, b / threshold, cv2.USAC_DEFAULT, 2.0)
+        except cv2.error:  # e.g. fewer than 4 distinct points: the spread tests above apply
+            H = fit = None
         if H is not None and np.isfinite(H).all() and fit is not None:
             S = np.diag([threshold, threshold, 1.0])
             H = S @ H @ np.linalg.inv(S)
@@ -152,4 +160,6 @@ def degeneracy(x1n: np.ndarray, x2n: np.ndarray, inliers: np.ndarray,
             if rotation and fit.mean() >= 0.8:
                 return ("zero parallax: the inliers fit a pure rotation (the same view twice or "
                         "a camera turning in place), so the translation and E are undetermined")
+    if inliers.sum() < 5:
+        return f"only {int(inliers.sum())} inliers support E (fewer than 5)"
     return None

@@ -371,10 +371,11 @@ class BCLFilter:
                 continue
             # Every returned E is essential (singular values (1, 1, 0) / sqrt 2), whichever
             # estimator made it; the mask is recomputed so that it agrees with this E.
+            support = r.inliers
             r.E = essential_projection(r.E)
             r.inliers = verify(r.E, p["x1n"], p["x2n"], p["threshold_n"])
             p["degenerate"] = _checks.degeneracy(p["x1n"], p["x2n"], r.inliers,
-                                                 p["threshold_n"])
+                                                 p["threshold_n"], support)
             if p["degenerate"]:
                 warnings.warn(f"bclfilter: degenerate data, the essential matrix is not "
                               f"determined: {p['degenerate']}", BCLFilterWarning,
@@ -533,7 +534,7 @@ class BCLFilter:
                         "fallback": f"fewer than 5 matches ({len(pairs)}): nothing to verify, "
                                     f"nothing kept", "probabilities": np.zeros(len(pairs)),
                         "kept": np.zeros(0, np.int64), "candidates": np.zeros(0, np.int64),
-                        "timings": {}, "weights": self.weights}
+                        "timings": {}, "weights": self.weights, "degenerate": None}
             else:
                 r = results[slot]
                 keep = r.inliers

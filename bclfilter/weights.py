@@ -147,6 +147,9 @@ def load_model(path: str | os.PathLike | None = None, *, device: str | torch.dev
         ValueError: a device this machine does not have.
     """
     target = resolve_device("cpu" if device is None else device)  # fail before reading
+    if config is not None and not isinstance(config, BCLNetConfig):
+        raise TypeError(f"config must be a BCLNetConfig or None, got {type(config).__name__} "
+                        f"{config!r}")
     path = Path(path) if path is not None else default_weights_path()
     state, meta = load_state_dict(path)
     if config is None:

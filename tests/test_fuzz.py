@@ -25,15 +25,13 @@ import cv2
 import numpy as np
 import pytest
 import torch
-from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
 import bclfilter
-from bclfilter import BCLFilter, BCLNet, BCLNetConfig, WeightsError, api, cli, load_model
-from bclfilter import weights as weights_mod
+from bclfilter import BCLFilter, BCLNetConfig, WeightsError, cli, load_model
 from bclfilter.api import BCLFilterWarning
-from bclfilter.devices import resolve_device
 from bclfilter.weights import DEFAULT_WEIGHTS, ENV_VAR
 
 FAST = 10
@@ -219,9 +217,9 @@ def hostile_points(draw):
     return p1, p2
 
 
-hostile_K = st.sampled_from(["good", "good", "good", "singular", "nan", "inf", "zero fx", "negative f",
-                             "shape", "list", "tensor", "int", "huge f", "tiny f", "string",
-                             "skew"])
+hostile_K = st.sampled_from(["good", "good", "good", "singular", "nan", "inf", "zero fx",
+                             "negative f", "shape", "list", "tensor", "int", "huge f", "tiny f",
+                             "string", "skew"])
 
 
 def make_K(kind):
@@ -409,6 +407,26 @@ def config_values(values):
 test_config_values, test_config_values_long = config_values
 
 
+@twin(path=st.sampled_from(["shipped", None, 3, b"x", "", "/", "/dev/null", "/proc/self/mem",
+                            "/nonexistent/w.pt"]),
+      device=mostly("cpu", st.sampled_from(["bogus", "cuda:3", 1.5, "auto", None, "meta"])),
+      config=mostly(None, st.sampled_from([BCLNetConfig(clusters=250), "outdoor", {"a": 1},
+                                           BCLNetConfig(channels=64, heads=4)])))
+def load_model_args(path, device, config):
+    target = DEFAULT_WEIGHTS if path == "shipped" else path
+    try:
+        m = load_model(target, device=device, config=config)
+    except (ValueError, TypeError) as exc:
+        TALLY[f"rejected:{type(exc).__name__}"] += 1
+        assert str(exc)
+        return
+    assert not m.training and all(torch.isfinite(p).all() for p in m.parameters())
+    TALLY["well-formed"] += 1
+
+
+test_load_model_args, test_load_model_args_long = load_model_args
+
+
 # ---------------------------------------------------------------------- corrupted weights
 
 _SHIPPED = []
@@ -489,6 +507,8 @@ FLAG_VALUES = {
     "--refine": ["magsac", "none", "poselib", "bogus"],
     "--features": ["sift", "orb", "surf"],
     "--K": ["K_ok", "K_sing", "K_nan", "K_short", "missing", "dir"],
+    "--K2": ["K_ok", "K_sing", "K_nan", "missing"],
+    "--random-weights": [None], "--seed": ["0", "-1", "x", str(2**40)],
     "--weights": ["missing", "dir", "junk", "/dev/null"],
     "--json": ["dir", "missing_dir", "ok"], "--viz": ["dir", "missing_dir"],
     "--npz": ["range", "float", "missing", "junk", "nokeys", "nan"],
@@ -529,9 +549,10 @@ def cli_flags(flags):
     argv = ["match", A, B, "--max-iters", "200"]
     for flag, i in flags.items():
         value = FLAG_VALUES[flag][i % len(FLAG_VALUES[flag])]
-        if flag in ("--K", "--weights", "--json", "--viz", "--npz"):
+        if flag in ("--K", "--K2", "--weights", "--json", "--viz", "--npz"):
             value = _cli_file(tmp, value)
-        argv += [flag, *value] if isinstance(value, list) else [flag, value]
+        argv += [flag] if value is None else [flag, *value] if isinstance(value, list) \
+            else [flag, value]
     p1, p2, *_ = make_scene(0, 60, 0.3)
     mp = pytest.MonkeyPatch()
     mp.setattr(cli, "_sift_matches", lambda *a: (p1, p2, np.c_[np.arange(60), np.arange(60)]))

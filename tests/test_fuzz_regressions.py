@@ -449,3 +449,17 @@ def test_item_batch_equals_single_pair_in_float64():
         Es, ms = filt.find_essential(a, b, K0)
         np.testing.assert_array_equal(mb, ms)
         np.testing.assert_allclose(Eb, Es, atol=1e-9)
+
+
+def test_item_same_image_with_many_outliers_is_still_flagged(model):
+    """Found by the long fuzz profile (seed 32, N = 32, half outliers): the estimator's support
+    (5+ points) shrank to 1 inlier under the projected E, and the zero-parallax test then
+    looked at all points and said nothing."""
+    from test_fuzz import make_scene  # the fuzz suite's scene generator, same example
+
+    p1, p2, _, _ = make_scene(32, 32, 0.5, "same")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        E, mask, info = bclfilter.find_essential_bcl(p1, p2, K0, model=model, return_info=True)
+    assert any(issubclass(w.category, BCLFilterWarning) for w in caught)
+    assert E is None or info["degenerate"]
