@@ -48,8 +48,10 @@ import cv2
 import numpy as np
 import torch
 
+from .adalam import keypoint_prior
 from .model import BCLNet
-from .pipeline import CANDIDATES, PipelineResult, PixelFrameBackend, estimate_normalized_batch
+from .pipeline import (CANDIDATES, DEFAULT_BACKEND, PipelineResult, PixelFrameBackend,
+                       estimate_normalized_batch)
 from .weights import WeightsError, default_weights_path, load_model
 
 __all__ = ["BCLFilter", "BCLFilterWarning", "filter_matches", "find_essential_bcl",
@@ -64,9 +66,10 @@ _METHODS = {
     cv2.RANSAC: "RANSAC", cv2.LMEDS: "LMEDS", cv2.USAC_DEFAULT: "USAC_DEFAULT",
     cv2.USAC_MAGSAC: "USAC_MAGSAC", cv2.USAC_PROSAC: "USAC_PROSAC",
     cv2.USAC_ACCURATE: "USAC_ACCURATE", cv2.USAC_FAST: "USAC_FAST",
+    cv2.USAC_PARALLEL: "USAC_PARALLEL",
 }
 _ALIASES = {"MAGSAC": "USAC_MAGSAC", "PROSAC": "USAC_PROSAC", "USAC": "USAC_DEFAULT",
-            "ACCURATE": "USAC_ACCURATE", "FAST": "USAC_FAST"}
+            "ACCURATE": "USAC_ACCURATE", "FAST": "USAC_FAST", "PARALLEL": "USAC_PARALLEL"}
 _BACKEND_NAMES = (*_METHODS.values(), "POSELIB")
 _DIST_SIZES = (0, 4, 5, 8, 12, 14)
 _UNSET: Any = type("_Unset", (), {"__repr__": lambda self: "<unset>"})()
@@ -215,7 +218,8 @@ def _resolve_refine(method, refine):
     if hasattr(refine, "estimate"):
         return refine
     if isinstance(refine, str) and refine == "method":
-        return _backend_name(cv2.USAC_MAGSAC if method is _UNSET else method, "method")
+        # no method named: the measured best default (PoseLib in the network's order)
+        return DEFAULT_BACKEND if method is _UNSET else _backend_name(method, "method")
     name = _backend_name(refine, "refine")
     if method is not _UNSET and _backend_name(method, "method") != name:
         raise ValueError(f"method={method!r} ({_backend_name(method, 'method')}) and "
@@ -327,8 +331,8 @@ class BCLFilter:
                 self.model, self.weights = load_model(path, device=device), str(path)
             except WeightsError as exc:
                 self.model, self.weights = None, None
-                self.no_model_reason = (f"no trained BCLNet weights ({exc}); USAC_MAGSAC on all "
-                                        f"points instead")
+                self.no_model_reason = (f"no trained BCLNet weights ({exc}); the named (or "
+                                        f"default PoseLib) estimator on all points instead")
         self.device = next(self.model.parameters()).device if self.model is not None else None
 
     def __repr__(self) -> str:
@@ -337,14 +341,14 @@ class BCLFilter:
 
     # -- core --------------------------------------------------------------------------------
 
-    def _run(self, prepared: list[dict], refine, prob: float, max_iters: int
+    def _run(self, prepared: list[dict], refine, prob: float, max_iters: int, priors=None
              ) -> list[PipelineResult]:
         results = estimate_normalized_batch(
             self.model, [(p["x1n"], p["x2n"]) for p in prepared],
             [p["threshold_n"] for p in prepared], refine=refine, candidates=self.candidates,
             prob=prob, max_iters=max_iters, focals=[p["focal"] for p in prepared],
             batch_size=self.batch_size,
-            no_model_reason=self.no_model_reason)
+            no_model_reason=self.no_model_reason, priors=priors)
         if self.model is None:
             warnings.warn(f"bclfilter: {self.no_model_reason}", BCLFilterWarning,
                           stacklevel=_caller_level())
@@ -352,10 +356,14 @@ class BCLFilter:
             if r.E is None:
                 warnings.warn(f"bclfilter: no essential matrix found ({r.fallback})",
                               BCLFilterWarning, stacklevel=_caller_level())
+            elif r.fallback is not None and self.model is not None:
+                warnings.warn(f"bclfilter: fallback to {r.backend} on all points: {r.fallback}",
+                              BCLFilterWarning, stacklevel=_caller_level())
         return results
 
     def _info(self, r: PipelineResult, prep: dict) -> dict:
-        return {"probabilities": r.probabilities, "kept": r.kept, "candidates": r.candidates,
+        return {"R": r.R, "t": r.t, "selection": r.selection,
+                "probabilities": r.probabilities, "kept": r.kept, "candidates": r.candidates,
                 "num_inliers": r.num_inliers, "backend": r.backend, "fallback": r.fallback,
                 "timings": r.timings, "threshold_normalized": prep["threshold_n"],
                 "focal_mean": prep["focal"], "weights": self.weights}
@@ -497,10 +505,13 @@ class BCLFilter:
                                  threshold, n_min=0)
             if len(pairs) >= 5:
                 slots.append(len(prepared))
+                # cv2.KeyPoint frames + DMatch distances: AdaLAM's local affine check as a prior
+                prep["prior"] = keypoint_prior(kp1, kp2, matches, pairs)
                 prepared.append(prep)
             else:
                 slots.append(None)
-        results = self._run(prepared, chosen, prob, max_iters) if prepared else []
+        priors = [None if p["prior"] is None else p["prior"][0] for p in prepared]
+        results = self._run(prepared, chosen, prob, max_iters, priors) if prepared else []
         out = []
         for (pairs, rebuild), slot in zip(parsed, slots):
             if slot is None:
@@ -514,6 +525,8 @@ class BCLFilter:
                 r = results[slot]
                 keep = r.inliers
                 info = {"E": r.E, "mask": keep, **self._info(r, prepared[slot])}
+                prior = prepared[slot]["prior"]
+                info["prior"] = None if prior is None else prior[1]
             kept = rebuild(keep)
             out.append((kept, info) if return_info else kept)
         return out

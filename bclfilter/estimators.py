@@ -24,8 +24,9 @@ from typing import Protocol
 import cv2
 import numpy as np
 
-__all__ = ["BACKENDS", "EssentialBackend", "EssentialEstimate", "OpenCVBackend",
-           "PoseLibBackend", "get_backend"]
+__all__ = ["BACKENDS", "NORMALISED_CAMERA", "POSELIB_INSTALL", "EssentialBackend",
+           "EssentialEstimate", "OpenCVBackend", "PoseLibBackend", "essential_from_Rt",
+           "get_backend", "import_poselib"]
 
 
 @dataclass
@@ -39,6 +40,9 @@ class EssentialEstimate:
         ok: False when the backend failed or found no model.
         error: why it failed, else None.
         seconds: wall time of the call.
+        R, t: ``(3, 3)`` and unit ``(3,)`` relative pose (``X2 = R X1 + t``) when the backend
+            estimates a pose (PoseLib), else ``None``.
+        iterations: RANSAC iterations the backend reports, or ``None``.
     """
 
     E: np.ndarray | None
@@ -47,6 +51,9 @@ class EssentialEstimate:
     ok: bool
     error: str | None
     seconds: float
+    R: np.ndarray | None = None
+    t: np.ndarray | None = None
+    iterations: int | None = None
 
 
 class EssentialBackend(Protocol):
@@ -82,6 +89,7 @@ _CV_METHODS = {
     "USAC_PROSAC": cv2.USAC_PROSAC,
     "USAC_ACCURATE": cv2.USAC_ACCURATE,
     "USAC_FAST": cv2.USAC_FAST,
+    "USAC_PARALLEL": cv2.USAC_PARALLEL,
 }
 
 
@@ -150,21 +158,48 @@ class OpenCVBackend:
         return EssentialEstimate(E, inliers, self.name, True, None, time.perf_counter() - t0)
 
 
-class PoseLibBackend:
-    """``poselib.estimate_relative_pose`` (LO-RANSAC, 5-point) on normalised points.
+POSELIB_INSTALL = "pip install poselib==2.0.5 (a core dependency of bclfilter)"
 
-    PoseLib is an optional extra (``pip install bclfilter[poselib]``, pinned ``poselib==2.0.5``).
+
+def import_poselib():
+    """``poselib``, or an ImportError that names the install."""
+    try:
+        import poselib
+    except ImportError as exc:
+        raise ImportError(f"bclfilter's default estimator needs PoseLib, which is not "
+                          f"importable ({exc}): {POSELIB_INSTALL}") from exc
+    return poselib
+
+
+#: PoseLib's pinhole camera for normalised coordinates (focal 1, principal point 0).
+NORMALISED_CAMERA = {"model": "PINHOLE", "width": 2, "height": 2,
+                     "params": [1.0, 1.0, 0.0, 0.0]}
+
+
+def essential_from_Rt(R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """``[t]_x R`` with unit Frobenius norm (``x2^T E x1 = 0`` for ``X2 = R X1 + t``)."""
+    t = np.asarray(t, np.float64).reshape(3)
+    tx = np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
+    E = tx @ np.asarray(R, np.float64)
+    return E / max(np.linalg.norm(E), 1e-300)
+
+
+class PoseLibBackend:
+    """``poselib.estimate_relative_pose`` (LO-RANSAC, 5-point, Sampson-error bundle
+    adjustment of the final model on its inliers) on normalised points.
+
+    With ``order`` (best first), PoseLib samples progressively in that order
+    (``progressive_sampling``, PROSAC-style). ``max_iters`` bounds the iterations
+    (``None``: PoseLib's own bounds, 1000 to 100000); ``min_iters`` (default PoseLib's 1000, or
+    ``max_iters`` if smaller) lets a well-ordered run stop early. The pose is returned in
+    ``R``, ``t``. PoseLib is a core dependency (``poselib==2.0.5``).
     """
 
     name = "POSELIB"
 
-    def __init__(self):
-        try:
-            import poselib
-        except ImportError as exc:  # pragma: no cover - depends on the environment
-            raise ImportError("the POSELIB backend needs PoseLib: pip install "
-                              "'bclfilter[poselib]' (poselib==2.0.5)") from exc
-        self._poselib = poselib
+    def __init__(self, min_iters: int | None = None):
+        self._poselib = import_poselib()
+        self.min_iters = min_iters
 
     def estimate(self, x1, x2, threshold, *, prob=0.999, max_iters=1000, order=None):
         x1, x2 = _check_points(x1, x2)
@@ -172,22 +207,38 @@ class PoseLibBackend:
         t0 = time.perf_counter()
         if n < 5:
             return _failure(self.name, n, f"needs at least 5 correspondences, got {n}", t0)
-        cam = {"model": "PINHOLE", "width": 2, "height": 2, "params": [1.0, 1.0, 0.0, 0.0]}
+        perm = None
+        if order is not None:
+            perm = np.asarray(order, dtype=np.int64)
+            if perm.shape != (n,) or not np.array_equal(np.sort(perm), np.arange(n)):
+                raise ValueError(f"order must be a permutation of range({n})")
+            x1, x2 = np.ascontiguousarray(x1[perm]), np.ascontiguousarray(x2[perm])
         opts = {"max_epipolar_error": float(threshold), "success_prob": float(prob),
-                "max_iterations": int(max_iters)}
+                "progressive_sampling": perm is not None}
+        if max_iters is not None:
+            opts["max_iterations"] = int(max_iters)
+            opts["max_prosac_iterations"] = int(max_iters)
+            opts["min_iterations"] = min(int(max_iters), 1000)
+        if self.min_iters is not None:
+            opts["min_iterations"] = min(int(self.min_iters), opts.get("max_iterations", 10**9))
         try:
-            pose, info = self._poselib.estimate_relative_pose(x1, x2, cam, cam, opts, {})
+            pose, info = self._poselib.estimate_relative_pose(x1, x2, NORMALISED_CAMERA,
+                                                              NORMALISED_CAMERA, opts, {})
         except Exception as exc:  # noqa: BLE001 - report any solver failure, never crash
             return _failure(self.name, n, f"{type(exc).__name__}: {exc}", t0)
         inliers = np.asarray(info.get("inliers", []), dtype=bool).reshape(-1)
         if inliers.shape != (n,) or not inliers.any():
             return _failure(self.name, n, "no model found", t0)
+        if perm is not None:
+            back = np.empty_like(inliers)
+            back[perm] = inliers
+            inliers = back
         R = np.asarray(pose.R, dtype=np.float64)
         t = np.asarray(pose.t, dtype=np.float64).reshape(3)
-        tx = np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
-        E = tx @ R
-        E = E / max(np.linalg.norm(E), 1e-300)
-        return EssentialEstimate(E, inliers, self.name, True, None, time.perf_counter() - t0)
+        t = t / max(np.linalg.norm(t), 1e-300)
+        return EssentialEstimate(essential_from_Rt(R, t), inliers, self.name, True, None,
+                                 time.perf_counter() - t0, R=R, t=t,
+                                 iterations=int(info.get("iterations", 0)))
 
 
 BACKENDS = (*_CV_METHODS, "POSELIB")

@@ -47,23 +47,43 @@ from typing import Sequence, Union
 import numpy as np
 import torch
 
-from .estimators import EssentialBackend, OpenCVBackend, get_backend
-from .geometry import sampson_distance
+from .estimators import (NORMALISED_CAMERA, EssentialBackend, OpenCVBackend,
+                         essential_from_Rt, get_backend, import_poselib)
+from .geometry import recover_pose, sampson_distance
 from .model import BCLNet
 
-__all__ = ["CANDIDATES", "FALLBACK_BACKEND", "MIN_CANDIDATES", "MIN_INLIERS", "PipelineResult",
-           "PixelFrameBackend",
+__all__ = ["CANDIDATES", "DEFAULT_BACKEND", "FALLBACK_BACKEND", "HIGH_INLIER_RATIO",
+           "MIN_CANDIDATES", "MIN_INLIERS", "SMALL_N", "PipelineResult", "PixelFrameBackend",
            "essential_projection", "estimate_normalized", "estimate_normalized_batch",
-           "verify"]
+           "msac_score", "ordering_uninformative", "refit", "verify"]
 
 #: Fewest verified inliers an estimate needs before it is accepted (the five-point minimum).
 MIN_INLIERS = 5
 #: Fewest candidates handed to a refinement backend before the network's kept set is used.
 MIN_CANDIDATES = 16
 #: The choices of which points a refinement backend sees (see ``estimate_normalized``).
-CANDIDATES = ("auto", "kept", "verified", "union", "all")
-#: The estimator every fallback uses, on all points.
-FALLBACK_BACKEND = "USAC_MAGSAC"
+CANDIDATES = ("auto", "top", "kept", "verified", "union", "all")
+#: The "top" candidates: the ``max(N / 4, min(N, TOP_MIN))`` best-ranked points.
+TOP_MIN = 400
+#: The default estimator (PoseLib's LO-RANSAC, sampling in the network's order); also what the
+#: fallback runs when no estimator was named.
+DEFAULT_BACKEND = "POSELIB"
+FALLBACK_BACKEND = DEFAULT_BACKEND
+#: Below this N an estimator that would see the kept N/4 sees all points in the network's
+#: order, and a plain run competes with the guided one (measured: see the module docstring).
+SMALL_N = 100
+#: PoseLib's iteration bound in the pipeline: ``max(max_iters, POSELIB_MAX_ITERS)`` (its
+#: dynamic stopping rule ends most runs far earlier; OpenCV's default 1000 is too few for
+#: PoseLib on low inlier ratios: Strecha gaps 2-4 plain NN, PoseLib alone mAP5 53.3 at 1000,
+#: 95.0 at PoseLib's own 100000).
+POSELIB_MAX_ITERS = 10000
+#: How a keypoint prior (AdaLAM's mask from cv2.KeyPoint frames and match scores, see
+#: ``bclfilter.adalam``) is combined with the network: "second" (a second opinion: the
+#: estimator on the prior's matches, the better MSAC score on all points wins), "order" (the
+#: prior's matches ranked first) or "prefilter" (the estimator sees only the prior's matches).
+PRIOR_MODE = "second"
+#: Inlier ratio (of the guided model, over all points) from which a plain run competes.
+HIGH_INLIER_RATIO = 0.6
 
 Refine = Union[str, EssentialBackend, None]
 
@@ -87,6 +107,10 @@ class PipelineResult:
             backend name.
         fallback: why the fallback ran, or ``None``.
         timings: milliseconds per stage: ``network``, ``refine``, ``verify``, ``total``.
+        R, t: ``(3, 3)`` and unit ``(3,)`` relative pose (``X2 = R X1 + t``) of ``E`` when an
+            estimator produced it (``None`` on the network-only path or without ``E``).
+        selection: the never-worse check when it ran: ``{"reason", "kept": "guided" |
+            "plain", "ms"}``, else ``None``.
     """
 
     E: np.ndarray | None
@@ -97,6 +121,9 @@ class PipelineResult:
     backend: str
     fallback: str | None
     timings: dict[str, float] = field(default_factory=dict)
+    R: np.ndarray | None = None
+    t: np.ndarray | None = None
+    selection: dict | None = None
 
     @property
     def num_inliers(self) -> int:
@@ -147,7 +174,7 @@ def _ms(t0: float) -> float:
     return (time.perf_counter() - t0) * 1e3
 
 
-def _accepted(E: np.ndarray | None, inliers: np.ndarray) -> str | None:
+def _accepted(E: np.ndarray | None, inliers: np.ndarray, x1n=None, x2n=None) -> str | None:
     """Why an estimate is degenerate, or None if it is usable."""
     if E is None:
         return "no essential matrix"
@@ -155,78 +182,276 @@ def _accepted(E: np.ndarray | None, inliers: np.ndarray) -> str | None:
         return "non-finite essential matrix"
     if inliers.sum() < MIN_INLIERS:
         return f"only {int(inliers.sum())} verified inliers (< {MIN_INLIERS})"
+    if x1n is not None:
+        distinct = len(np.unique(np.concatenate([x1n[inliers], x2n[inliers]], axis=1), axis=0))
+        if distinct < MIN_INLIERS:
+            return f"the inliers are only {distinct} distinct correspondences (< {MIN_INLIERS})"
     return None
 
 
+def msac_score(E: np.ndarray | None, x1n: np.ndarray, x2n: np.ndarray, threshold: float
+               ) -> float:
+    """MSAC cost of ``E`` on all points: ``sum(min(d_sampson^2, threshold^2))`` (lower is
+    better; ``inf`` without a finite ``E``). The "never worse" selection compares models by it.
+
+    Args:
+        E: ``(3, 3)`` or ``None``. x1n, x2n: ``(N, 2)`` normalised. threshold: normalised.
+    """
+    if E is None or not np.all(np.isfinite(E)):
+        return float("inf")
+    d = _sampson_np(E, x1n, x2n)
+    return float(np.minimum(d, float(threshold) ** 2).sum())
+
+
+def _sampson_np(E, x1n, x2n) -> np.ndarray:
+    x = torch.from_numpy(np.concatenate([x1n, x2n], axis=1).astype(np.float64))[None]
+    return sampson_distance(x, torch.from_numpy(np.asarray(E, dtype=np.float64))[None])[0].numpy()
+
+
+@dataclass
+class _Model:
+    """One candidate model during a pair's estimation (private)."""
+
+    E: np.ndarray | None
+    R: np.ndarray | None = None
+    t: np.ndarray | None = None
+    error: str | None = None
+
+
+def _as_model(est) -> _Model:
+    if not est.ok:
+        return _Model(None, error=est.error)
+    return _Model(np.asarray(est.E, np.float64) / np.linalg.norm(est.E), est.R, est.t)
+
+
+def _pose_of(m: _Model, x1n, x2n, threshold) -> tuple[np.ndarray, np.ndarray] | None:
+    """``(R, t)`` of a model: its own, or ``cv2.recoverPose`` on its inliers."""
+    if m.R is not None:
+        return m.R, m.t
+    inl = verify(m.E, x1n, x2n, threshold)
+    if inl.sum() < MIN_INLIERS:
+        return None
+    R, t, _, good = recover_pose(m.E, x1n, x2n, mask=inl)
+    if good == 0 or not (np.all(np.isfinite(R)) and np.all(np.isfinite(t))):
+        return None
+    return R, t
+
+
+def refit(m: _Model, x1n: np.ndarray, x2n: np.ndarray, threshold: float, *,
+          rounds: int = 2, loss: str = "CAUCHY", scale: float = 0.25,
+          keep_if_worse: bool = True) -> _Model:
+    """The final refit of a model on ALL ``N`` points: PoseLib's Sampson-error bundle
+    adjustment (``poselib.refine_relative_pose``, Cauchy loss at ``scale * threshold``) on
+    the model's inliers over all points, repeated ``rounds`` times with the new inliers (an
+    LO step). Measured on Strecha gaps 2-4 (``benchmarks/estimation_experiments.py``, top-k
+    PoseLib): median error plain NN 0.13 deg with these defaults vs 0.19 with a Cauchy loss at
+    the threshold kept only when the MSAC score improves (ratio 0.8: 0.10 vs 0.12), same
+    mAP5. ``keep_if_worse=False`` keeps a refit only when its MSAC score on all points is
+    not worse.
+
+    Args:
+        m: the model (``E``, optionally its ``R, t``).
+        x1n, x2n: ``(N, 2)`` normalised points. threshold: normalised units.
+    Returns:
+        The refitted model (with ``R``, ``t``), or ``m`` when the refit did not improve.
+    """
+    if m.E is None:
+        return m
+    pose = _pose_of(m, x1n, x2n, threshold)
+    if pose is None:
+        return m
+    poselib = import_poselib()
+    best, best_score = m, msac_score(m.E, x1n, x2n, threshold)
+    if m.R is None:
+        best = _Model(m.E, pose[0], pose[1])
+    cur = poselib.CameraPose()
+    cur.R, cur.t = pose[0], pose[1]
+    opts = {"loss_type": loss, "loss_scale": float(threshold) * scale, "max_iterations": 25}
+    for _ in range(rounds):
+        E_cur = essential_from_Rt(cur.R, cur.t)
+        inl = verify(E_cur, x1n, x2n, threshold)
+        if inl.sum() < MIN_INLIERS:
+            break
+        try:
+            cur, _ = poselib.refine_relative_pose(
+                np.ascontiguousarray(x1n[inl]), np.ascontiguousarray(x2n[inl]), cur,
+                NORMALISED_CAMERA, NORMALISED_CAMERA, opts)
+        except Exception:  # noqa: BLE001 - a refit that fails keeps the model
+            break
+        R, t = np.asarray(cur.R, np.float64), np.asarray(cur.t, np.float64).reshape(3)
+        if not (np.all(np.isfinite(R)) and np.all(np.isfinite(t))) or np.linalg.norm(t) == 0:
+            break
+        t = t / np.linalg.norm(t)
+        E = essential_from_Rt(R, t)
+        score = msac_score(E, x1n, x2n, threshold)
+        if score <= best_score or keep_if_worse:
+            best, best_score = _Model(E, R, t), score
+    return best
+
+
+def ordering_uninformative(probabilities: np.ndarray, inliers: np.ndarray,
+                           n_small: int) -> str | None:
+    """Why the network's ranking may not help for this pair (so a plain estimator run is
+    compared with the guided one), or ``None``. Cheap: uses the guided model's inliers.
+
+    * fewer than ``n_small`` points (the network's statistics are weak, a plain run is cheap);
+    * a very high inlier ratio (``>= HIGH_INLIER_RATIO``: any sampler succeeds, a plain
+      run costs little and the ranking adds nothing);
+    * a degenerate network output (non-finite or near-constant probabilities);
+    * the best-ranked quarter holds no more inliers than the whole set (``<= 1.1x`` the
+      overall inlier ratio): the ordering carries no information, or is adversarial.
+    """
+    n = len(probabilities)
+    if n < n_small:
+        return f"small N ({n} < {n_small})"
+    if not np.all(np.isfinite(probabilities)) or np.ptp(probabilities) < 1e-6:
+        return "degenerate network probabilities"
+    ratio = float(inliers.mean()) if n else 0.0
+    if ratio >= HIGH_INLIER_RATIO:
+        return f"high inlier ratio ({ratio:.2f} >= {HIGH_INLIER_RATIO})"
+    top = np.argsort(-probabilities, kind="stable")[: max(n // 4, MIN_INLIERS)]
+    top_ratio = float(inliers[top].mean())
+    if top_ratio <= 1.1 * ratio:
+        return (f"uninformative ranking (inlier ratio {top_ratio:.2f} in the best-ranked "
+                f"quarter vs {ratio:.2f} overall)")
+    return None
+
+
+def _iters(backend, max_iters: int) -> int:
+    return max(int(max_iters), POSELIB_MAX_ITERS) if backend.name == "POSELIB" else max_iters
+
+
 def _fallback(x1n, x2n, threshold, reason, *, prob, max_iters, focal=None, probabilities=None,
-              kept=None, timings=None) -> PipelineResult:
+              kept=None, timings=None, backend: Refine = None) -> PipelineResult:
+    """The named (or default) estimator on ALL points, with the refit; ``reason`` says why."""
     timings = dict(timings or {})
     t0 = time.perf_counter()
-    est = _backend(FALLBACK_BACKEND, focal).estimate(x1n, x2n, threshold, prob=prob,
-                                                     max_iters=max_iters)
+    be = _backend(backend if backend is not None else FALLBACK_BACKEND, focal)
+    max_iters = _iters(be, max_iters)
+    est = be.estimate(x1n, x2n, threshold, prob=prob, max_iters=max_iters)
+    m = refit(_as_model(est), x1n, x2n, threshold) if est.ok else _as_model(est)
     timings["refine"] = timings.get("refine", 0.0) + _ms(t0)
     t0 = time.perf_counter()
     n = len(x1n)
-    E = est.E if est.ok else None
+    E = m.E
     inliers = verify(E, x1n, x2n, threshold) if E is not None else np.zeros(n, bool)
     timings["verify"] = timings.get("verify", 0.0) + _ms(t0)
-    if E is not None and _accepted(E, inliers) is not None:
-        reason = f"{reason}; the fallback found {_accepted(E, inliers)}"
+    why = _accepted(E, inliers, x1n, x2n)
+    if E is not None and why is not None:
+        reason = f"{reason}; the fallback failed too ({why})"
+        E, m.R, m.t, inliers = None, None, None, np.zeros(n, bool)
     elif E is None:
         reason = f"{reason}; the fallback failed too ({est.error})"
     if probabilities is None:
         probabilities = inliers.astype(np.float64)
     return PipelineResult(E, inliers, probabilities,
                           kept if kept is not None else np.zeros(0, np.int64),
-                          np.arange(n, dtype=np.int64), FALLBACK_BACKEND, reason, timings)
+                          np.arange(n, dtype=np.int64), be.name, reason, timings, R=m.R,
+                          t=m.t)
+
+
+def _candidates(mode: str, backend_name: str, n: int, kept, probabilities) -> tuple[str, np.ndarray]:
+    if mode == "auto":
+        # PoseLib: its plain LO-RANSAC on the best-ranked points (measured best, see the
+        # module docstring); PROSAC samples ALL points in the network's order; the others see
+        # the kept N/4, or all points (in order) below SMALL_N, where N/4 is too few.
+        if backend_name == "POSELIB":
+            mode = "top"
+        else:
+            mode = "all" if backend_name == "USAC_PROSAC" or n < SMALL_N else "kept"
+    if mode == "top":
+        k = max(n // 4, min(n, TOP_MIN))
+        cand = np.sort(np.argsort(-probabilities, kind="stable")[:k])
+    elif mode == "kept":
+        cand = np.sort(kept)
+    elif mode == "verified":
+        cand = np.flatnonzero(probabilities > 0.5)
+        if len(cand) < MIN_CANDIDATES:
+            cand = np.sort(kept)
+    elif mode == "union":
+        cand = np.union1d(kept, np.flatnonzero(probabilities > 0.5))
+    else:  # "all"
+        cand = np.arange(n, dtype=np.int64)
+    return mode, cand
 
 
 def _finish(x1n, x2n, threshold, e_hat, scores, kept, network_ms, refine, focal, candidates,
-            prob, max_iters) -> PipelineResult:
-    """Refinement (or not) and verification of one pair after the network ran."""
+            prob, max_iters, prior=None) -> PipelineResult:
+    """Refinement (or not), the never-worse selection, the refit and verification of one pair
+    after the network ran."""
     n = len(x1n)
     timings = {"network": network_ms}
-    probabilities = np.clip(scores.astype(np.float64), 0.0, 1.0)
+    probabilities = np.clip(np.nan_to_num(scores.astype(np.float64), nan=0.0), 0.0, 1.0)
     t0 = time.perf_counter()
     backend = _backend(refine, focal)
+    selection = None
     if backend is None:
         cand = np.zeros(0, np.int64)
         finite = np.all(np.isfinite(e_hat))
-        E = essential_projection(e_hat) if finite else None
+        model = _Model(essential_projection(e_hat) if finite else None)
         failure = None if finite else "non-finite network E_hat"
         name = "BCLNET"
     else:
         name = f"BCLNET+{backend.name}"
-        mode = candidates
-        if mode == "auto":
-            mode = "all" if backend.name == "USAC_PROSAC" else "kept"
-        if mode == "kept":
-            cand = np.sort(kept)
-        elif mode == "verified":
-            cand = np.flatnonzero(probabilities > 0.5)
-            if len(cand) < MIN_CANDIDATES:
-                cand = np.sort(kept)
-        elif mode == "union":
-            cand = np.union1d(kept, np.flatnonzero(probabilities > 0.5))
-        else:  # "all"
-            cand = np.arange(n, dtype=np.int64)
-        # PROSAC samples the best-ranked first: order the candidates by probability (stable).
-        order = np.argsort(-probabilities[cand], kind="stable")
+        rank = probabilities
+        if prior is not None and PRIOR_MODE == "order":
+            rank = probabilities + prior  # the prior's matches first, each group by probability
+        mode, cand = _candidates(candidates, backend.name, n, kept, rank)
+        if prior is not None and PRIOR_MODE == "prefilter" and prior.sum() >= MIN_CANDIDATES:
+            mode, cand = "prior", np.flatnonzero(prior)
+        max_iters = _iters(backend, max_iters)
+        # samplers that use a ranking (PROSAC; PoseLib's progressive sampling) take the
+        # best-ranked first (stable); PoseLib samples uniformly within the "top" subset
+        order = (None if mode in ("top", "prior")
+                 else np.argsort(-rank[cand], kind="stable"))
         est = backend.estimate(x1n[cand], x2n[cand], threshold, prob=prob, max_iters=max_iters,
                                order=order)
-        E = est.E if est.ok else None
+        model = _as_model(est)
         failure = None if est.ok else f"{backend.name} failed: {est.error}"
+        if est.ok:
+            model = refit(model, x1n, x2n, threshold)
+            # never worse than the estimator alone: where the ranking may not help, a plain
+            # run on all points competes by MSAC score on all points
+            why = ordering_uninformative(probabilities, verify(model.E, x1n, x2n, threshold),
+                                         SMALL_N)
+            if why is not None:
+                t1 = time.perf_counter()
+                plain = backend.estimate(x1n, x2n, threshold, prob=prob, max_iters=max_iters)
+                other = refit(_as_model(plain), x1n, x2n, threshold) if plain.ok else None
+                won = (other is not None and msac_score(other.E, x1n, x2n, threshold)
+                       < msac_score(model.E, x1n, x2n, threshold))
+                if won:
+                    model, cand = other, np.arange(n, dtype=np.int64)
+                selection = {"reason": why, "kept": "plain" if won else "guided",
+                             "ms": _ms(t1)}
+            if prior is not None and PRIOR_MODE == "second" and prior.sum() >= MIN_CANDIDATES:
+                # a second opinion: the estimator on the prior's matches, merged by MSAC score
+                sel = np.flatnonzero(prior)
+                t1 = time.perf_counter()
+                alt = backend.estimate(x1n[sel], x2n[sel], threshold, prob=prob,
+                                       max_iters=max_iters)
+                other = refit(_as_model(alt), x1n, x2n, threshold) if alt.ok else None
+                won = (other is not None and msac_score(other.E, x1n, x2n, threshold)
+                       < msac_score(model.E, x1n, x2n, threshold))
+                if won:
+                    model, cand = other, sel
+                selection = {**(selection or {}), "prior": "prior" if won else "network",
+                             "prior_ms": _ms(t1)}
     timings["refine"] = _ms(t0)
     t0 = time.perf_counter()
+    E = model.E
     inliers = verify(E, x1n, x2n, threshold) if E is not None and np.all(np.isfinite(E)) \
         else np.zeros(n, bool)
     timings["verify"] = _ms(t0)
-    why = failure or _accepted(E, inliers)
+    why = failure or _accepted(E, inliers, x1n, x2n)
     if why is not None:
         return _fallback(x1n, x2n, threshold, f"degenerate {name} result: {why}", prob=prob,
                          max_iters=max_iters, focal=focal, probabilities=probabilities,
-                         kept=kept, timings=timings)
-    return PipelineResult(E, inliers, probabilities, kept, cand, name, None, timings)
+                         kept=kept, timings=timings, backend=backend)
+    res = PipelineResult(E, inliers, probabilities, kept, cand, name, None, timings,
+                         R=model.R, t=model.t)
+    res.selection = selection
+    return res
 
 
 def _model_device(model: BCLNet, device) -> torch.device:
@@ -242,10 +467,11 @@ def _model_device(model: BCLNet, device) -> torch.device:
 
 def estimate_normalized_batch(model: BCLNet | None, pairs: Sequence[tuple[np.ndarray, np.ndarray]],
                               thresholds: float | Sequence[float], *,
-                              refine: Refine = "USAC_MAGSAC", candidates: str = "auto",
+                              refine: Refine = DEFAULT_BACKEND, candidates: str = "auto",
                               prob: float = 0.999, max_iters: int = 1000, device=None,
                               focals: float | Sequence[float] | None = None,
-                              batch_size: int = 16, no_model_reason: str | None = None
+                              batch_size: int = 16, no_model_reason: str | None = None,
+                              priors: Sequence[np.ndarray | None] | None = None
                               ) -> list[PipelineResult]:
     """``estimate_normalized`` for many pairs, one network forward per group of equal ``N``.
 
@@ -265,6 +491,9 @@ def estimate_normalized_batch(model: BCLNet | None, pairs: Sequence[tuple[np.nda
         focals: ``None``, one focal length (pixels) or one per pair (``estimate_normalized``).
         batch_size: most pairs per forward.
         no_model_reason: the ``fallback`` text when ``model`` is ``None``.
+        priors: ``None`` or one ``(N_i,)`` bool mask (or ``None``) per pair: matches an
+            independent filter accepts (AdaLAM on keypoint frames), merged as ``PRIOR_MODE``
+            says.
     Returns:
         One ``PipelineResult`` per pair, in input order.
     """
@@ -286,6 +515,11 @@ def estimate_normalized_batch(model: BCLNet | None, pairs: Sequence[tuple[np.nda
     if len(focals) != len(pairs):
         raise ValueError(f"expected one focal length or {len(pairs)} (one per pair), got "
                          f"{len(focals)}")
+    priors = [None] * len(pairs) if priors is None else [
+        None if q is None else np.asarray(q, bool).reshape(-1) for q in priors]
+    if len(priors) != len(pairs) or any(q is not None and len(q) != len(a)
+                                        for q, (a, _) in zip(priors, pairs)):
+        raise ValueError("expected one prior mask of N_i elements (or None) per pair")
     _backend(refine)  # an unknown name fails before any work
     if candidates not in CANDIDATES:
         raise ValueError(f"candidates must be one of {CANDIDATES}, got {candidates!r}")
@@ -296,12 +530,12 @@ def estimate_normalized_batch(model: BCLNet | None, pairs: Sequence[tuple[np.nda
         if model is None:
             reason = no_model_reason or "no BCLNet model"
             results[i] = _fallback(*pairs[i], thresholds[i], reason, prob=prob,
-                                   max_iters=max_iters, focal=focals[i])
+                                   max_iters=max_iters, focal=focals[i], backend=refine)
         elif n < model.config.min_correspondences:
             reason = (f"too few correspondences for BCLNet: N={n} < "
                       f"{model.config.min_correspondences}")
             results[i] = _fallback(*pairs[i], thresholds[i], reason, prob=prob,
-                                   max_iters=max_iters, focal=focals[i])
+                                   max_iters=max_iters, focal=focals[i], backend=refine)
         else:
             groups.setdefault(n, []).append(i)
     if groups:
@@ -320,7 +554,8 @@ def estimate_normalized_batch(model: BCLNet | None, pairs: Sequence[tuple[np.nda
             net_ms = _ms(t0) / len(chunk)
             for j, i in enumerate(chunk):
                 results[i] = _finish(*pairs[i], thresholds[i], e_hat[j], scores[j], kept[j],
-                                     net_ms, refine, focals[i], candidates, prob, max_iters)
+                                     net_ms, refine, focals[i], candidates, prob, max_iters,
+                                     priors[i])
     for r in results:
         if r.E is not None:  # OpenCV's USAC returns E at an arbitrary scale
             r.E = np.asarray(r.E, dtype=np.float64) / np.linalg.norm(r.E)
@@ -329,7 +564,7 @@ def estimate_normalized_batch(model: BCLNet | None, pairs: Sequence[tuple[np.nda
 
 
 def estimate_normalized(model: BCLNet | None, x1n: np.ndarray, x2n: np.ndarray,
-                        threshold: float, *, refine: Refine = "USAC_MAGSAC",
+                        threshold: float, *, refine: Refine = DEFAULT_BACKEND,
                         candidates: str = "auto", prob: float = 0.999, max_iters: int = 1000,
                         device=None, focal: float | None = None,
                         no_model_reason: str | None = None) -> PipelineResult:

@@ -130,7 +130,8 @@ def test_info_dict(scene, model):
     n = len(scene["p1"])
     assert info["probabilities"].shape == (n,) and info["kept"].shape == (n // 4,)
     assert info["num_inliers"] == int(mask.sum())
-    assert info["backend"] == "BCLNET+USAC_MAGSAC" and info["fallback"] is None
+    assert info["backend"] == "BCLNET+POSELIB" and info["fallback"] is None
+    assert info["R"].shape == (3, 3) and info["t"].shape == (3,)
     assert {"network", "refine", "verify", "total"} <= set(info["timings"])
     assert info["weights"] == "given model"
 
@@ -203,8 +204,8 @@ def test_no_weights_falls_back_with_a_warning(scene, monkeypatch, tmp_path):
     with pytest.warns(BCLFilterWarning, match="no trained BCLNet weights"):
         E, mask, info = bclfilter.find_essential_bcl(scene["p1"], scene["p2"], scene["K"],
                                                      return_info=True)
-    assert info["backend"] == "USAC_MAGSAC"
-    assert "missing.pt" in info["fallback"] and "USAC_MAGSAC" in info["fallback"]
+    assert info["backend"] == "POSELIB"
+    assert "missing.pt" in info["fallback"] and "PoseLib" in info["fallback"]
     assert info["kept"].size == 0 and E.shape == (3, 3)
     assert mask[scene["gt"]].mean() > 0.5 and mask[~scene["gt"]].mean() < 0.1
 
@@ -215,9 +216,15 @@ def test_an_explicit_missing_weights_file_raises(tmp_path):
 
 
 def test_few_points_fall_back_below_the_network_minimum(scene, model):
-    *_, info = bclfilter.find_essential_bcl(scene["p1"][:12], scene["p2"][:12], scene["K"],
-                                            model=model, return_info=True)
+    with pytest.warns(BCLFilterWarning, match="fallback to POSELIB"):
+        *_, info = bclfilter.find_essential_bcl(scene["p1"][:12], scene["p2"][:12], scene["K"],
+                                                model=model, return_info=True)
     assert info["fallback"].startswith("too few correspondences for BCLNet: N=12 < 32")
+    # the fallback runs the method the user named
+    with pytest.warns(BCLFilterWarning, match="fallback to RANSAC"):
+        *_, info = bclfilter.find_essential_bcl(scene["p1"][:12], scene["p2"][:12], scene["K"],
+                                                cv2.RANSAC, model=model, return_info=True)
+    assert info["backend"] == "RANSAC"
 
 
 def test_no_model_found_at_all_warns_and_returns_none(model):

@@ -126,7 +126,7 @@ def test_too_few_verified_candidates_use_the_kept_set():
 def test_fallback_without_model():
     _, x1, x2, th, f = _pair(6)
     r = estimate_normalized(None, x1, x2, th, focal=f, no_model_reason="no weights here")
-    assert r.fallback == "no weights here" and r.backend == "USAC_MAGSAC"
+    assert r.fallback == "no weights here" and r.backend == "POSELIB"
     assert r.kept.size == 0
     np.testing.assert_array_equal(r.probabilities, r.inliers.astype(float))
     np.testing.assert_array_equal(r.inliers, verify(r.E, x1, x2, th))
@@ -138,7 +138,7 @@ def test_fallback_below_the_network_minimum():
     r = estimate_normalized(net, x1[:20], x2[:20], th, focal=f)
     assert net.calls == 0
     assert r.fallback.startswith("too few correspondences for BCLNet: N=20 < 32")
-    assert r.backend == "USAC_MAGSAC"
+    assert r.backend == "POSELIB"
 
 
 @pytest.mark.parametrize("E_bad,reason", [(np.full((3, 3), np.nan), "non-finite"),
@@ -150,7 +150,7 @@ def test_fallback_on_a_degenerate_network_result(E_bad, reason):
         x2 = x2 + 0.5
     r = estimate_normalized(OracleNet(E_bad), x1, x2, th, refine=None, focal=f)
     assert r.fallback.startswith("degenerate BCLNET result") and reason in r.fallback
-    assert r.backend == "USAC_MAGSAC"
+    assert r.backend == "POSELIB"
     assert r.kept.shape == (len(x1) // 4,)  # the network's outputs are still reported
 
 
