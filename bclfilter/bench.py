@@ -78,9 +78,16 @@ METHODS: dict[str, MethodSpec] = {
         MethodSpec("poselib", "PoseLib LO-RANSAC", "POSELIB", False),
         MethodSpec("bcl", "BCLNet", None, True),
         MethodSpec("bcl+magsac", "BCLNet + USAC_MAGSAC", "USAC_MAGSAC", True),
+        MethodSpec("default", "bclfilter default (BCLNet + PoseLib)", "POSELIB", True),
+        MethodSpec("default+kp", "bclfilter default + keypoint frames (AdaLAM prior)",
+                   "POSELIB", True),
+        MethodSpec("adalam+poselib", "AdaLAM + PoseLib", "POSELIB", False),
+        MethodSpec("adalam+magsac", "AdaLAM + USAC_MAGSAC", "USAC_MAGSAC", False),
     )
 }
-DEFAULT_METHODS = tuple(METHODS)
+#: Methods that need keypoint frames and match scores (``images:`` suites).
+FRAME_METHODS = ("default+kp", "adalam+poselib", "adalam+magsac")
+DEFAULT_METHODS = tuple(m for m in METHODS if m not in FRAME_METHODS)
 
 
 # ----------------------------------------------------------------------------- per pair
@@ -113,15 +120,14 @@ class _Runner:
 
             get_backend(spec.backend)  # fail before the run: unknown name, PoseLib missing
             self.implementation = f"bclfilter.estimators {spec.backend}"
+        if spec.key.startswith("adalam"):
+            self.implementation = (f"bclfilter.adalam (kornia AdaLAM on the putative matches) + "
+                                   f"bclfilter.estimators {spec.backend}")
         if spec.uses_model and spec.backend is not None:
-            try:
-                from .pipeline import estimate_normalized
-            except ImportError:
-                self.implementation = ("bclfilter.bench built-in refinement (bclfilter.pipeline "
-                                       "not available)")
-            else:
-                self._pipeline = estimate_normalized
-                self.implementation = "bclfilter.pipeline.estimate_normalized"
+            from .pipeline import estimate_normalized
+
+            self._pipeline = estimate_normalized
+            self.implementation = "bclfilter.pipeline.estimate_normalized"
 
     def __call__(self, pair) -> dict:
         x = np.asarray(pair.xs, np.float64)
@@ -146,22 +152,26 @@ class _Runner:
             from .estimators import get_backend
 
             backend = get_backend(self.spec.backend, focal=focal)
-            est = backend.estimate(x[:, :2], x[:, 2:], th, prob=self.prob,
+            sel = np.arange(len(x))
+            if self.spec.key.startswith("adalam"):
+                sel = np.flatnonzero(_frame_prior(pair))
+            est = backend.estimate(x[sel, :2], x[sel, 2:], th, prob=self.prob,
                                    max_iters=self.max_iters)
             if not est.ok:
                 return _failure(est.error, len(x), gt, (time.perf_counter() - t0) * 1e3)
-            return self._finish(est.E, x, est.inliers, gt, pair, t0)
+            inliers = np.zeros(len(x), bool)
+            inliers[sel] = est.inliers
+            return self._finish(est.E, x, inliers, gt, pair, t0, pose=(est.R, est.t))
         if self.spec.backend is None:
             return self._network_only(pair, x, gt, t0)
-        if self._pipeline is not None:
-            res = self._pipeline(self.model, x[:, :2], x[:, 2:], th, refine=self.spec.backend,
-                                 prob=self.prob, max_iters=self.max_iters, device=self.device,
-                                 focal=focal)
-            return self._finish(res.E, x, np.asarray(res.inliers, bool), gt, pair, t0,
-                                fallback=res.fallback)
-        return self._builtin_refine(pair, x, gt, th, t0)
+        prior = [_frame_prior(pair)] if self.spec.key == "default+kp" else None
+        res = self._pipeline(self.model, x[:, :2], x[:, 2:], th, refine=self.spec.backend,
+                             prob=self.prob, max_iters=self.max_iters, device=self.device,
+                             focal=focal, **({"prior": prior[0]} if prior else {}))
+        return self._finish(res.E, x, np.asarray(res.inliers, bool), gt, pair, t0,
+                            fallback=res.fallback, pose=(res.R, res.t))
 
-    def _finish(self, E, x, inliers, gt, pair, t0, fallback=None) -> dict:
+    def _finish(self, E, x, inliers, gt, pair, t0, fallback=None, pose=(None, None)) -> dict:
         from .geometry import pose_error_deg, recover_pose
         from .metrics import classification_prf
 
@@ -172,7 +182,10 @@ class _Runner:
                            (time.perf_counter() - t0) * 1e3)
             rec["fallback"] = fallback
             return rec
-        R, t, _, _ = recover_pose(np.asarray(E, np.float64), x[:, :2], x[:, 2:], mask=inliers)
+        R, t = pose
+        if R is None:  # the estimator gave no pose of its own
+            R, t, _, _ = recover_pose(np.asarray(E, np.float64), x[:, :2], x[:, 2:],
+                                      mask=inliers)
         ms = (time.perf_counter() - t0) * 1e3
         if not (np.all(np.isfinite(R)) and np.all(np.isfinite(t))):
             rec = _failure("recoverPose gave a non-finite pose", len(x), gt, ms)
@@ -213,24 +226,22 @@ class _Runner:
                 "f1": f, "ms": ms, "failed": False, "error": None, "fallback": None,
                 "num_inliers": int(pred.sum())}
 
-    def _builtin_refine(self, pair, x, gt, th, t0) -> dict:
-        """BCLNet, then the backend on its verified points (its kept set if fewer than 16),
-        then symmetric-epipolar verification over all points (``<= 2 th^2``: the pixel
-        threshold in both images)."""
-        from .data.synthetic import symmetric_epipolar_distance
-        from .estimators import get_backend
 
-        out = self._forward(x)
-        res = out.residuals[0].double().cpu().numpy()
-        cand = np.flatnonzero(res < INLIER_THRESHOLD)
-        if len(cand) < 16:
-            cand = np.sort(out.kept[1][0].cpu().numpy())
-        est = get_backend(self.spec.backend, focal=self.threshold_px / th).estimate(
-            x[cand, :2], x[cand, 2:], th, prob=self.prob, max_iters=self.max_iters)
-        if not est.ok:
-            return _failure(est.error, len(x), gt, (time.perf_counter() - t0) * 1e3)
-        d = symmetric_epipolar_distance(x[:, :2], x[:, 2:], est.E)
-        return self._finish(est.E, x, d <= 2.0 * th * th, gt, pair, t0)
+def _frame_prior(pair) -> np.ndarray:
+    """AdaLAM's ``(N,)`` mask of a pair with keypoint frames (an ``images:`` suite pair)."""
+    from .adalam import adalam_mask
+
+    f1, f2 = getattr(pair, "features1", None), getattr(pair, "features2", None)
+    if f1 is None or f2 is None:
+        raise ValueError("this method needs keypoint frames and match distances (an images: "
+                         "suite); the pair has coordinates only")
+    k1, k2 = f1.keypoints, f2.keypoints
+    d1 = np.asarray(pair.distances, np.float64)
+    d2 = np.maximum(np.asarray(pair.second_distances, np.float64), 1e-12)
+    idx = np.stack([pair.idx1, pair.idx2], axis=1)
+    return adalam_mask(k1[:, :2], k2[:, :2], idx, k1[:, 2], k2[:, 2], k1[:, 3], k2[:, 3],
+                       scores=(d1 / d2) ** 2, hw1=(f1.height, f1.width),
+                       hw2=(f2.height, f2.width))
 
 
 # ----------------------------------------------------------------------------- aggregation

@@ -80,8 +80,11 @@ POSELIB_MAX_ITERS = 10000
 #: How a keypoint prior (AdaLAM's mask from cv2.KeyPoint frames and match scores, see
 #: ``bclfilter.adalam``) is combined with the network: "second" (a second opinion: the
 #: estimator on the prior's matches, the better MSAC score on all points wins), "order" (the
-#: prior's matches ranked first) or "prefilter" (the estimator sees only the prior's matches).
-PRIOR_MODE = "second"
+#: prior's matches ranked first) or "prefilter" (the estimator sees only the prior's matches,
+#: then the refit on all points). Measured with ``benchmarks/estimation_experiments.py`` on
+#: Strecha gaps 5-6, plain NN (25 pairs), mAP5 / median error: prefilter 92.0 / 0.40 deg,
+#: second opinion 88.0 / 0.53, order 88.0 / 0.73, no prior 80.0 / 1.25.
+PRIOR_MODE = "prefilter"
 #: Inlier ratio (of the guided model, over all points) from which a plain run competes.
 HIGH_INLIER_RATIO = 0.6
 
@@ -567,7 +570,8 @@ def estimate_normalized(model: BCLNet | None, x1n: np.ndarray, x2n: np.ndarray,
                         threshold: float, *, refine: Refine = DEFAULT_BACKEND,
                         candidates: str = "auto", prob: float = 0.999, max_iters: int = 1000,
                         device=None, focal: float | None = None,
-                        no_model_reason: str | None = None) -> PipelineResult:
+                        no_model_reason: str | None = None,
+                        prior: np.ndarray | None = None) -> PipelineResult:
     """Essential matrix and inlier mask of one pair with BCLNet (see the module docstring).
 
     Args:
@@ -586,10 +590,13 @@ def estimate_normalized(model: BCLNet | None, x1n: np.ndarray, x2n: np.ndarray,
             OpenCV estimators run in a pixel-scaled frame (``PixelFrameBackend``), where
             OpenCV 5's USAC behaves as on pixel input; ``None``: on the normalised points.
         no_model_reason: the ``fallback`` text when ``model`` is ``None``.
+        prior: optional ``(N,)`` bool, the matches an independent filter accepts (AdaLAM on
+            keypoint frames, ``bclfilter.adalam``), merged as ``PRIOR_MODE`` says.
     Returns:
         ``PipelineResult``.
     """
     return estimate_normalized_batch(model, [(x1n, x2n)], threshold, refine=refine,
                                      candidates=candidates, prob=prob, max_iters=max_iters,
                                      device=device, focals=focal,
-                                     no_model_reason=no_model_reason)[0]
+                                     no_model_reason=no_model_reason,
+                                     priors=None if prior is None else [prior])[0]

@@ -75,10 +75,9 @@ def make_pairs(gaps, match: str):
                 R = Rj @ Ri.T
                 t = np.array(cj["t"]) - R @ np.array(ci["t"])
                 knn = bf.knnMatch(feats[i][3], feats[j][3], k=2)
-                if match == "nn":
-                    dm = [m[0] for m in knn]
-                else:
-                    dm = [m[0] for m in knn if m[0].distance < 0.8 * m[1].distance]
+                if match != "nn":
+                    knn = [m for m in knn if m[0].distance < 0.8 * m[1].distance]
+                dm = [m[0] for m in knn]
                 pairs.append(dict(name=f"{scene}:{i}-{j}", fi=feats[i], fj=feats[j], knn=knn,
                                   dm=dm, K1=np.array(ci["K"]), K2=np.array(cj["K"]), R=R, t=t))
     return pairs
@@ -144,8 +143,8 @@ def run_method(method: str, p):
         kw["refine"] = "magsac"
     if method in ("default-kp", "default-kp-adalam"):
         kp1, kp2 = keypoints(p["fi"]), keypoints(p["fj"])
-        _, info = bclfilter.filter_matches(kp1, kp2, p["knn"] if False else p["dm"], K1, K2,
-                                           return_info=True, **kw)
+        # the knnMatch lists (k=2) as a user has them: distances and second-neighbour ratios
+        _, info = bclfilter.filter_matches(kp1, kp2, p["knn"], K1, K2, return_info=True, **kw)
         E, mask = info["E"], info["mask"]
     else:
         E, mask, info = bclfilter.find_essential_bcl(x1, x2, K1, cameraMatrix2=K2,

@@ -124,12 +124,29 @@ def test_a_raising_backend_is_a_failure_not_a_crash(tiny, monkeypatch):
     assert "Errors (recorded as failures)" in bench.format_markdown(res)
 
 
-def test_builtin_refinement_when_the_pipeline_is_missing(tiny, random_model, monkeypatch):
-    monkeypatch.setitem(sys.modules, "bclfilter.pipeline", None)  # import -> ImportError
-    res = bench.run_bench(tiny.pairs[:4], ["bcl+magsac"], model=random_model,
+def test_frame_methods_need_keypoint_frames(tiny, random_model):
+    res = bench.run_bench(tiny.pairs[:2], ["adalam+magsac", "default+kp"], model=random_model,
                           random_weights=True, warmup=False)
-    assert "built-in" in res["implementations"]["bcl+magsac"]
-    assert res["results"]["bcl+magsac"]["all"]["num_pairs"] == 4
+    for m in ("adalam+magsac", "default+kp"):
+        assert res["results"][m]["all"]["failures"] == 2
+        assert "needs keypoint frames" in res["errors"][m]["first"]
+    assert "default+kp" not in bench.DEFAULT_METHODS and "default" in bench.DEFAULT_METHODS
+
+
+def test_default_and_adalam_methods_on_real_images(random_model, tmp_path):
+    from bclfilter.suites import load_suite
+
+    suite = load_suite("images:strecha-mini", gaps=2, limit=2, cache_directory=tmp_path)
+    methods = ["default", "default+kp", "adalam+magsac", *(["adalam+poselib"]
+                                                            if HAVE_POSELIB else [])]
+    res = bench.run_bench(suite, methods, model=random_model, random_weights=True,
+                          warmup=False)
+    for m in methods:
+        r = res["results"][m]["all"]
+        assert r["num_pairs"] == 2 and r["failures"] == 0, res["errors"].get(m)
+    # AdaLAM keeps a subset: its inliers are a subset of the putative matches
+    for q in res["per_pair"]["adalam+magsac"]:
+        assert 0 < q["num_inliers"] <= max(len(p.xs) for p in suite.pairs)
 
 
 def test_run_bench_rejects_bad_calls(tiny):
@@ -167,7 +184,7 @@ def test_cli_without_weights(capsys):
     # default methods: the BCLNet ones are skipped with a message, the rest runs
     assert bench.main(["--suite", "synthetic-tiny", "--limit", "4", "--no-progress"]) == 0
     cap = capsys.readouterr()
-    assert "skipping ['bcl', 'bcl+magsac']" in cap.err
+    assert "skipping ['bcl', 'bcl+magsac', 'default']" in cap.err
     assert "| cv2 USAC_MAGSAC |" in cap.out and "| BCLNet" not in cap.out
 
 
