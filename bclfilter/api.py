@@ -15,16 +15,23 @@ Decisions (the OpenCV documentation is silent on a learned filter, so these are 
   two-camera overload). A point is an inlier iff its squared Sampson distance in normalised
   coordinates is ``<= (threshold / f) ** 2``, over ALL input points, whichever estimator
   produced ``E`` (see ``bclfilter.pipeline``).
-* ``method`` picks the robust estimator that runs after the network, on the ``N/4`` points
-  the network keeps: ``cv2.USAC_MAGSAC`` (default), ``cv2.RANSAC``, ``cv2.LMEDS``, the other
-  ``cv2.USAC_*`` flags; ``cv2.USAC_PROSAC`` samples all points in the order of BCLNet's
-  inlier probabilities. OpenCV estimators run in a pixel-scaled frame (``f * x``, ``K =
-  diag(f, f, 1)``), where OpenCV 5's USAC behaves as on pixel input. ``refine=None`` is the
-  paper's network-only path (E from the network's weighted eight-point); ``refine="poselib"``
-  etc. names a backend directly and must agree with ``method`` if both are given.
-* Without trained weights (none shipped, ``$BCLFILTER_WEIGHTS`` unset) every call warns once
-  and falls back to USAC_MAGSAC on all points; ``info["fallback"]`` says why. The same
-  fallback covers fewer than ``model.config.min_correspondences`` (32) points and a
+* ``method`` keeps OpenCV's meaning when named: ``cv2.RANSAC``, ``cv2.LMEDS``, the
+  ``cv2.USAC_*`` flags (``USAC_PARALLEL`` too) run that estimator on the network-guided
+  candidates (the ``N/4`` points the network keeps; all points in the network's order for
+  ``cv2.USAC_PROSAC`` and for small ``N``), then the final refit on all points. OpenCV
+  estimators run in a pixel-scaled frame (``f * x``, ``K = diag(f, f, 1)``), where OpenCV 5's
+  USAC behaves as on pixel input. Not naming a method gets the measured best default: PoseLib's
+  LO-RANSAC on the network's best-ranked points, the refit on all points, and a plain PoseLib
+  run competing where the ranking looks uninformative (``bclfilter.pipeline``);
+  ``info["R"]``, ``info["t"]`` hold the pose. ``refine=None`` is the paper's network-only
+  path (E from the network's weighted eight-point); ``refine="poselib"`` etc. names a backend
+  directly and must agree with ``method`` if both are given.
+* ``filter_matches`` with ``cv2.KeyPoint`` lists and ``DMatch`` (or ``knnMatch``) matches also
+  uses each keypoint's scale and orientation and the match distances: kornia's AdaLAM
+  (``bclfilter.adalam``) prefilters the matches the estimator sees; ``info["prior"]`` says so.
+* Without trained weights every call warns and falls back to the named method (PoseLib when
+  none) on all points; ``info["fallback"]`` says why. The same fallback, with the same
+  warning, covers fewer than ``model.config.min_correspondences`` (32) points and a
   degenerate network result.
 * ``E`` is always one ``(3, 3)`` float64 solution (OpenCV may stack several as ``(3k, 3)``),
   with unit Frobenius norm; ``mask`` is ``(N, 1)`` uint8 of 0/1. If even the fallback finds no
@@ -674,18 +681,20 @@ def find_essential_bcl(points1, points2, *args, refine="method", model: BCLNet |
     Args:
         points1, points2: ``(N, 2)``, ``(N, 1, 2)`` or ``(1, N, 2)`` pixel coordinates, float32
             or float64 (arrays, lists, CPU tensors), ``N >= 5``.
-        method: the refinement estimator (``cv2.USAC_MAGSAC`` default, ``cv2.RANSAC``,
-            ``cv2.LMEDS``, ``cv2.USAC_*``; ``cv2.USAC_PROSAC`` orders by BCLNet's
-            probabilities).
+        method: the robust estimator, with OpenCV's meaning (``cv2.RANSAC``, ``cv2.LMEDS``,
+            ``cv2.USAC_*`` incl. ``USAC_PARALLEL``) on the network-guided candidates; not
+            given: the default (PoseLib on the network's best-ranked points).
         prob, threshold, maxIters: as in OpenCV; ``threshold`` in pixels.
         mask: optional output array of ``N`` elements, filled in place (as OpenCV does).
         refine: ``"method"`` (default: the estimator ``method`` names), ``None`` for the
             paper's network-only estimate, or a backend name (``"magsac"``, ``"prosac"``,
             ``"ransac"``, ``"poselib"``, ...).
         model: an eval-mode ``BCLNet``; default the shipped / ``$BCLFILTER_WEIGHTS`` weights,
-            or USAC_MAGSAC with a warning when there are none.
+            or the estimator alone with a warning when there are none.
         device: where the network runs.
-        return_info: also return a dict: ``probabilities (N,)``, ``kept (M,)``,
+        return_info: also return a dict: ``R (3, 3)``, ``t (3,)`` (the pose, when an
+            estimator gave one), ``selection`` (the never-worse check), ``probabilities
+            (N,)``, ``kept (M,)``,
             ``candidates``, ``num_inliers``, ``backend``, ``fallback`` (reason or ``None``),
             ``timings`` (ms), ``threshold_normalized``, ``focal_mean``, ``weights``,
             ``overload``.
@@ -754,12 +763,15 @@ def filter_matches(kp1, kp2, matches, K1, K2=None, *, threshold: float = 1.0,
     """Keep the matches consistent with the two-view geometry BCLNet finds.
 
     Args:
-        kp1, kp2: ``list[cv2.KeyPoint]`` or ``(K_i, 2)`` pixel arrays.
+        kp1, kp2: ``list[cv2.KeyPoint]`` or ``(K_i, 2)`` pixel arrays. With ``cv2.KeyPoint``s
+            and DMatch-type matches, AdaLAM's local affine check (keypoint scales,
+            orientations, match distances; ``knnMatch`` lists give Lowe ratios) prefilters
+            what the estimator sees (``bclfilter.adalam``).
         matches: ``list[cv2.DMatch]``, a ``knnMatch`` list of lists (first of each used), or an
             ``(M, 2)`` int array of ``[idx1, idx2]``.
         K1, K2: ``(3, 3)`` camera matrices (``K2`` defaults to ``K1``).
         threshold: pixels. prob, maxIters: for the robust estimator.
-        refine: as in ``find_essential_bcl`` (default USAC_MAGSAC).
+        refine: as in ``find_essential_bcl`` (default: the named method, or PoseLib).
         model, device: as in ``find_essential_bcl``.
         return_info: also return the info dict (``E``, ``mask (M,)`` over the input matches,
             ``fallback``, ...).

@@ -19,21 +19,35 @@ Rules (the same in every path, so the mask always agrees with the returned E):
 * **Network only** (``refine=None``, the paper's path): ``E`` is the network's weighted
   eight-point ``E_hat`` projected onto the essential manifold (singular values ``(1, 1, 0)``,
   unit Frobenius norm), so ``cv2.recoverPose`` and ``cv2.decomposeEssentialMat`` accept it.
-* **Refinement** (``refine="USAC_MAGSAC"`` etc., any name of ``bclfilter.estimators.BACKENDS``
-  or an object with the backend interface): the network prunes, then the robust estimator
-  runs on the candidates; by default (``candidates="auto"``) on the ``N/4`` points the network
-  kept for its eight-point (``"kept"``), while ``USAC_PROSAC`` samples ALL points in order of
-  decreasing probability. The paper's RANSAC post-processing, the points BCLNet's own
-  verification accepts (``probabilities > 0.5``: symmetric epipolar distance under ``E_hat``
-  below ``1e-4``), is ``candidates="verified"``. Measured with
-  ``examples/compare_baselines.py --pairs 40 --n 1000 --max-iters 2000 --seed 7`` on an EARLY
-  training checkpoint (step 100): mAP5 0.575 (kept), 0.450 (verified), 0.500 (union of the
-  two), 0.600 (PROSAC, all points ordered), against 0.525 for USAC_MAGSAC alone; the kept set
-  does not depend on ``E_hat`` being right. Re-measure with trained weights.
-* **Fallback.** USAC_MAGSAC on all points when the network cannot run (no model, ``N`` below
+* **Default** (``refine="POSELIB"``, what an unnamed ``method`` gets): BCLNet ranks the
+  matches; PoseLib's LO-RANSAC (5-point, Sampson-error bundle adjustment) runs on the
+  ``max(N/4, min(N, TOP_MIN))`` best-ranked points (``candidates="top"``) with at most
+  ``max(max_iters, POSELIB_MAX_ITERS)`` iterations; the pose is returned in ``R``, ``t``.
+  Measured with ``benchmarks/estimation_experiments.py`` on Strecha (1024 px, SIFT 2000, 1 px,
+  v1 weights), mAP5 / median error: gaps 2-4 plain NN: top subset 100.0 / 0.19 deg vs
+  progressive sampling on all points in the network's order 95.0 / 0.20 (PoseLib alone at its
+  own bounds 95.0 / 0.25); gaps 5-6 plain NN: 84.0 / 1.13 vs 64.0 / 1.18; gaps 2-4 ratio 0.8:
+  the top subset with the smallest ``N/4`` lost (91.7), hence the ``TOP_MIN`` floor (100.0).
+* **Named estimator** (``refine="RANSAC"``, ``"LMEDS"``, ``"USAC_*"`` incl.
+  ``"USAC_PARALLEL"``, or a backend object): that estimator on network-guided candidates: by
+  default (``candidates="auto"``) the ``N/4`` points the network kept (``"kept"``), ALL points
+  in order of decreasing probability for ``USAC_PROSAC`` and below ``SMALL_N`` points. The
+  paper's RANSAC post-processing, the points BCLNet's own verification accepts, is
+  ``candidates="verified"``.
+* **Refit** (every estimator path, the fallback too): :func:`refit` on all ``N`` points.
+* **Never worse than the estimator alone**: where :func:`ordering_uninformative` says the
+  ranking may not help (small ``N``, a high inlier ratio, near-constant probabilities, a
+  best-ranked quarter no richer in inliers than the whole), the same estimator also runs
+  plainly on all points and the lower :func:`msac_score` on all points wins;
+  ``selection`` reports it and its cost.
+* **Keypoint prior** (``priors``): a mask from an independent filter (AdaLAM on cv2.KeyPoint
+  frames, ``bclfilter.adalam``), combined as ``PRIOR_MODE`` says.
+* **Fallback.** The named estimator (PoseLib when none was named) on all points, with the
+  refit, when the network cannot run (no model, ``N`` below
   ``model.config.min_correspondences``) or its result is degenerate (``E`` missing or
-  non-finite, or fewer than ``MIN_INLIERS`` verified inliers). ``fallback`` says why; it is
-  ``None`` when the requested path produced the result.
+  non-finite, fewer than ``MIN_INLIERS`` verified inliers, or inliers that are fewer than
+  ``MIN_INLIERS`` distinct correspondences). ``fallback`` says why; it is ``None`` when the
+  requested path produced the result. The API warns on every fallback.
 
 When the network did not run, ``probabilities`` is the 0/1 fallback mask and ``kept`` is empty.
 """
@@ -415,8 +429,9 @@ def _finish(x1n, x2n, threshold, e_hat, scores, kept, network_ms, refine, focal,
             model = refit(model, x1n, x2n, threshold)
             # never worse than the estimator alone: where the ranking may not help, a plain
             # run on all points competes by MSAC score on all points
-            why = ordering_uninformative(probabilities, verify(model.E, x1n, x2n, threshold),
-                                         SMALL_N)
+            # (not after a prefilter by an independent prior: the ranking was not used)
+            why = None if mode == "prior" else ordering_uninformative(
+                probabilities, verify(model.E, x1n, x2n, threshold), SMALL_N)
             if why is not None:
                 t1 = time.perf_counter()
                 plain = backend.estimate(x1n, x2n, threshold, prob=prob, max_iters=max_iters)

@@ -64,10 +64,11 @@ def test_the_four_overloads_agree(scene, model):
     forms = [
         ((p1, p2), dict(cameraMatrix=K, method=cv2.USAC_MAGSAC, prob=0.999, threshold=1.0)),
         ((p1, p2, scene["f"], scene["pp"], cv2.USAC_MAGSAC, 0.999, 1.0, 1000), {}),
-        ((p1, p2), dict(focal=scene["f"], pp=scene["pp"], threshold=1.0)),
+        ((p1, p2), dict(focal=scene["f"], pp=scene["pp"], threshold=1.0,
+                        method=cv2.USAC_MAGSAC)),
         ((p1, p2, K, None, K, None, cv2.USAC_MAGSAC, 0.999, 1.0), {}),
         ((p1, p2, K, np.zeros(5), K, np.zeros((1, 5)), cv2.USAC_MAGSAC), {}),
-        ((p1, p2, K), dict(cameraMatrix2=K)),
+        ((p1, p2, K), dict(cameraMatrix2=K, method=cv2.USAC_MAGSAC)),
     ]
     for args, kw in forms:
         _same(ref, bclfilter.find_essential_bcl(*args, model=model, **kw))
