@@ -15,16 +15,23 @@ Decisions (the OpenCV documentation is silent on a learned filter, so these are 
   two-camera overload). A point is an inlier iff its squared Sampson distance in normalised
   coordinates is ``<= (threshold / f) ** 2``, over ALL input points, whichever estimator
   produced ``E`` (see ``bclfilter.pipeline``).
-* ``method`` picks the robust estimator that runs after the network, on the ``N/4`` points
-  the network keeps: ``cv2.USAC_MAGSAC`` (default), ``cv2.RANSAC``, ``cv2.LMEDS``, the other
-  ``cv2.USAC_*`` flags; ``cv2.USAC_PROSAC`` samples all points in the order of BCLNet's
-  inlier probabilities. OpenCV estimators run in a pixel-scaled frame (``f * x``, ``K =
-  diag(f, f, 1)``), where OpenCV 5's USAC behaves as on pixel input. ``refine=None`` is the
-  paper's network-only path (E from the network's weighted eight-point); ``refine="poselib"``
-  etc. names a backend directly and must agree with ``method`` if both are given.
-* Without trained weights (none shipped, ``$BCLFILTER_WEIGHTS`` unset) every call warns once
-  and falls back to USAC_MAGSAC on all points; ``info["fallback"]`` says why. The same
-  fallback covers fewer than ``model.config.min_correspondences`` (32) points and a
+* ``method`` keeps OpenCV's meaning when named: ``cv2.RANSAC``, ``cv2.LMEDS``, the
+  ``cv2.USAC_*`` flags (``USAC_PARALLEL`` too) run that estimator on the network-guided
+  candidates (the ``N/4`` points the network keeps; all points in the network's order for
+  ``cv2.USAC_PROSAC`` and for small ``N``), then the final refit on all points. OpenCV
+  estimators run in a pixel-scaled frame (``f * x``, ``K = diag(f, f, 1)``), where OpenCV 5's
+  USAC behaves as on pixel input. Not naming a method gets the measured best default: PoseLib's
+  LO-RANSAC on the network's best-ranked points, the refit on all points, and a plain PoseLib
+  run competing where the ranking looks uninformative (``bclfilter.pipeline``);
+  ``info["R"]``, ``info["t"]`` hold the pose. ``refine=None`` is the paper's network-only
+  path (E from the network's weighted eight-point); ``refine="poselib"`` etc. names a backend
+  directly and must agree with ``method`` if both are given.
+* ``filter_matches`` with ``cv2.KeyPoint`` lists and ``DMatch`` (or ``knnMatch``) matches also
+  uses each keypoint's scale and orientation and the match distances: kornia's AdaLAM
+  (``bclfilter.adalam``) prefilters the matches the estimator sees; ``info["prior"]`` says so.
+* Without trained weights every call warns and falls back to the named method (PoseLib when
+  none) on all points; ``info["fallback"]`` says why. The same fallback, with the same
+  warning, covers fewer than ``model.config.min_correspondences`` (32) points and a
   degenerate network result.
 * ``E`` is always one ``(3, 3)`` float64 solution (OpenCV may stack several as ``(3k, 3)``),
   projected onto the essential manifold (singular values ``(1, 1, 0) / sqrt 2``, unit
@@ -54,11 +61,12 @@ import numpy as np
 import torch
 
 from . import _checks
+from .adalam import keypoint_prior
 from .devices import resolve_device
 from .model import BCLNet
 from .model.precision import check_precision
-from .pipeline import CANDIDATES, PipelineResult, PixelFrameBackend, estimate_normalized_batch
-from .pipeline import essential_projection, verify
+from .pipeline import (CANDIDATES, DEFAULT_BACKEND, PipelineResult, PixelFrameBackend,
+                       essential_projection, estimate_normalized_batch, verify)
 from .weights import ENV_VAR, WeightsError, default_weights_path, load_model
 
 __all__ = ["BCLFilter", "BCLFilterWarning", "filter_matches", "find_essential_bcl",
@@ -73,9 +81,10 @@ _METHODS = {
     cv2.RANSAC: "RANSAC", cv2.LMEDS: "LMEDS", cv2.USAC_DEFAULT: "USAC_DEFAULT",
     cv2.USAC_MAGSAC: "USAC_MAGSAC", cv2.USAC_PROSAC: "USAC_PROSAC",
     cv2.USAC_ACCURATE: "USAC_ACCURATE", cv2.USAC_FAST: "USAC_FAST",
+    cv2.USAC_PARALLEL: "USAC_PARALLEL",
 }
 _ALIASES = {"MAGSAC": "USAC_MAGSAC", "PROSAC": "USAC_PROSAC", "USAC": "USAC_DEFAULT",
-            "ACCURATE": "USAC_ACCURATE", "FAST": "USAC_FAST"}
+            "ACCURATE": "USAC_ACCURATE", "FAST": "USAC_FAST", "PARALLEL": "USAC_PARALLEL"}
 _BACKEND_NAMES = (*_METHODS.values(), "POSELIB")
 _DIST_SIZES = (0, 4, 5, 8, 12, 14)
 _UNSET: Any = type("_Unset", (), {"__repr__": lambda self: "<unset>"})()
@@ -223,7 +232,8 @@ def _resolve_refine(method, refine):
     if hasattr(refine, "estimate"):
         return refine
     if isinstance(refine, str) and refine == "method":
-        return _backend_name(cv2.USAC_MAGSAC if method is _UNSET else method, "method")
+        # no method named: the measured best default (PoseLib in the network's order)
+        return DEFAULT_BACKEND if method is _UNSET else _backend_name(method, "method")
     name = _backend_name(refine, "refine")
     if method is not _UNSET and _backend_name(method, "method") != name:
         raise ValueError(f"method={method!r} ({_backend_name(method, 'method')}) and "
@@ -352,8 +362,8 @@ class BCLFilter:
                 if os.environ.get(ENV_VAR) or os.path.lexists(path):
                     raise
                 self.model, self.weights = None, None
-                self.no_model_reason = (f"no trained BCLNet weights ({exc}); USAC_MAGSAC on all "
-                                        f"points instead")
+                self.no_model_reason = (f"no trained BCLNet weights ({exc}); the named (or "
+                                        f"default PoseLib) estimator on all points instead")
         self.device = next(self.model.parameters()).device if self.model is not None else None
 
     def __repr__(self) -> str:
@@ -362,14 +372,14 @@ class BCLFilter:
 
     # -- core --------------------------------------------------------------------------------
 
-    def _run(self, prepared: list[dict], refine, prob: float, max_iters: int
+    def _run(self, prepared: list[dict], refine, prob: float, max_iters: int, priors=None
              ) -> list[PipelineResult]:
         results = estimate_normalized_batch(
             self.model, [(p["x1n"], p["x2n"]) for p in prepared],
             [p["threshold_n"] for p in prepared], refine=refine, candidates=self.candidates,
             prob=prob, max_iters=max_iters, focals=[p["focal"] for p in prepared],
             batch_size=self.batch_size,
-            no_model_reason=self.no_model_reason)
+            no_model_reason=self.no_model_reason, priors=priors)
         if self.model is None:
             warnings.warn(f"bclfilter: {self.no_model_reason}", BCLFilterWarning,
                           stacklevel=_caller_level())
@@ -379,6 +389,9 @@ class BCLFilter:
                 warnings.warn(f"bclfilter: no essential matrix found ({r.fallback})",
                               BCLFilterWarning, stacklevel=_caller_level())
                 continue
+            if r.fallback is not None and self.model is not None:
+                warnings.warn(f"bclfilter: fallback to {r.backend} on all points: {r.fallback}",
+                              BCLFilterWarning, stacklevel=_caller_level())
             # Every returned E is essential (singular values (1, 1, 0) / sqrt 2), whichever
             # estimator made it; the mask is recomputed so that it agrees with this E.
             support = r.inliers
@@ -393,7 +406,8 @@ class BCLFilter:
         return results
 
     def _info(self, r: PipelineResult, prep: dict) -> dict:
-        return {"probabilities": r.probabilities, "kept": r.kept, "candidates": r.candidates,
+        return {"R": r.R, "t": r.t, "selection": r.selection,
+                "probabilities": r.probabilities, "kept": r.kept, "candidates": r.candidates,
                 "num_inliers": r.num_inliers, "backend": r.backend, "fallback": r.fallback,
                 "timings": r.timings, "threshold_normalized": prep["threshold_n"],
                 "focal_mean": prep["focal"], "weights": self.weights,
@@ -532,10 +546,13 @@ class BCLFilter:
                                  threshold, n_min=0)
             if len(pairs) >= 5:
                 slots.append(len(prepared))
+                # cv2.KeyPoint frames + DMatch distances: AdaLAM's local affine check as a prior
+                prep["prior"] = keypoint_prior(kp1, kp2, matches, pairs)
                 prepared.append(prep)
             else:
                 slots.append(None)
-        results = self._run(prepared, chosen, prob, max_iters) if prepared else []
+        priors = [None if p["prior"] is None else p["prior"][0] for p in prepared]
+        results = self._run(prepared, chosen, prob, max_iters, priors) if prepared else []
         out = []
         for (pairs, rebuild), slot in zip(parsed, slots):
             if slot is None:
@@ -549,6 +566,8 @@ class BCLFilter:
                 r = results[slot]
                 keep = r.inliers
                 info = {"E": r.E, "mask": keep, **self._info(r, prepared[slot])}
+                prior = prepared[slot]["prior"]
+                info["prior"] = None if prior is None else prior[1]
             kept = rebuild(keep)
             out.append((kept, info) if return_info else kept)
         return out
@@ -696,20 +715,22 @@ def find_essential_bcl(points1, points2, *args, refine="method", model: BCLNet |
     Args:
         points1, points2: ``(N, 2)``, ``(N, 1, 2)`` or ``(1, N, 2)`` pixel coordinates, float32
             or float64 (arrays, lists, CPU tensors), ``N >= 5``.
-        method: the refinement estimator (``cv2.USAC_MAGSAC`` default, ``cv2.RANSAC``,
-            ``cv2.LMEDS``, ``cv2.USAC_*``; ``cv2.USAC_PROSAC`` orders by BCLNet's
-            probabilities).
+        method: the robust estimator, with OpenCV's meaning (``cv2.RANSAC``, ``cv2.LMEDS``,
+            ``cv2.USAC_*`` incl. ``USAC_PARALLEL``) on the network-guided candidates; not
+            given: the default (PoseLib on the network's best-ranked points).
         prob, threshold, maxIters: as in OpenCV; ``threshold`` in pixels.
         mask: optional output array of ``N`` elements, filled in place (as OpenCV does).
         refine: ``"method"`` (default: the estimator ``method`` names), ``None`` for the
             paper's network-only estimate, or a backend name (``"magsac"``, ``"prosac"``,
             ``"ransac"``, ``"poselib"``, ...).
         model: an eval-mode ``BCLNet``; default the shipped / ``$BCLFILTER_WEIGHTS`` weights,
-            or USAC_MAGSAC with a warning when there are none.
+            or the estimator alone with a warning when there are none.
         device: where the network runs.
         precision: ``None`` (the model's setting, ``"auto"`` for the default model), ``"auto"``,
             ``"bf16"`` or ``"fp32"`` (``BCLNet.set_precision``).
-        return_info: also return a dict: ``probabilities (N,)``, ``kept (M,)``,
+        return_info: also return a dict: ``R (3, 3)``, ``t (3,)`` (the pose, when an
+            estimator gave one), ``selection`` (the never-worse check), ``probabilities
+            (N,)``, ``kept (M,)``,
             ``candidates``, ``num_inliers``, ``backend``, ``fallback`` (reason or ``None``),
             ``timings`` (ms), ``threshold_normalized``, ``focal_mean``, ``weights``,
             ``overload``.
@@ -779,12 +800,15 @@ def filter_matches(kp1, kp2, matches, K1, K2=None, *, threshold: float = 1.0,
     """Keep the matches consistent with the two-view geometry BCLNet finds.
 
     Args:
-        kp1, kp2: ``list[cv2.KeyPoint]`` or ``(K_i, 2)`` pixel arrays.
+        kp1, kp2: ``list[cv2.KeyPoint]`` or ``(K_i, 2)`` pixel arrays. With ``cv2.KeyPoint``s
+            and DMatch-type matches, AdaLAM's local affine check (keypoint scales,
+            orientations, match distances; ``knnMatch`` lists give Lowe ratios) prefilters
+            what the estimator sees (``bclfilter.adalam``).
         matches: ``list[cv2.DMatch]``, a ``knnMatch`` list of lists (first of each used), or an
             ``(M, 2)`` int array of ``[idx1, idx2]``.
         K1, K2: ``(3, 3)`` camera matrices (``K2`` defaults to ``K1``).
         threshold: pixels. prob, maxIters: for the robust estimator.
-        refine: as in ``find_essential_bcl`` (default USAC_MAGSAC).
+        refine: as in ``find_essential_bcl`` (default: the named method, or PoseLib).
         model, device: as in ``find_essential_bcl``.
         return_info: also return the info dict (``E``, ``mask (M,)`` over the input matches,
             ``fallback``, ...).
