@@ -42,12 +42,13 @@ import math
 import numbers
 import os
 import warnings
-from typing import Any, Sequence
+from typing import Any, Dict, Literal, Optional, Sequence, Tuple, overload
 
 import cv2
 import numpy as np
 import torch
 
+from .inputs import is_laf, is_matcher_output, laf_centers, split_matcher_output
 from .model import BCLNet
 from .pipeline import CANDIDATES, PipelineResult, PixelFrameBackend, estimate_normalized_batch
 from .weights import WeightsError, default_weights_path, load_model
@@ -311,8 +312,9 @@ class BCLFilter:
         self.batch_size = int(_positive("batch_size", batch_size, integer=True))
         self.no_model_reason: str | None = None
         if model is not None:
-            if not isinstance(model, BCLNet):
-                raise TypeError(f"model must be a bclfilter BCLNet, got {type(model).__name__}")
+            if not isinstance(model, BCLNet) and not hasattr(model, "exported_format"):
+                raise TypeError(f"model must be a bclfilter BCLNet or bclfilter.load_exported"
+                                f"(...), got {type(model).__name__}")
             if model.training:
                 raise ValueError("model is in training mode (BatchNorm would use batch "
                                  "statistics); call model.eval() first")
@@ -451,8 +453,9 @@ class BCLFilter:
             out.append((E, mask, self._info(r, prep)) if return_info else (E, mask))
         return out
 
-    def filter_matches(self, kp1, kp2, matches, K1, K2=None, *, threshold: float = 1.0,
-                       prob: float = 0.999, maxIters: int = 1000, refine=_UNSET,
+    def filter_matches(self, kp1, kp2=None, matches=None, K1=None, K2=None, *,
+                       threshold: float = 1.0, prob: float = 0.999, maxIters: int = 1000,
+                       refine=_UNSET, distCoeffs1=None, distCoeffs2=None,
                        return_info: bool = False):
         """Keep the matches consistent with the essential matrix BCLNet (+ refinement) finds.
 
@@ -462,39 +465,63 @@ class BCLFilter:
             matches: ``list[cv2.DMatch]`` (``queryIdx`` into ``kp1``, ``trainIdx`` into
                 ``kp2``, as ``matcher.match(des1, des2)`` gives), a k-NN list of lists
                 (``knnMatch``; the first match of each list is used, empty lists are dropped),
-                or an ``(M, 2)`` integer array of ``[idx1, idx2]`` rows.
+                or an ``(M, 2)`` integer array / tensor of ``[idx1, idx2]`` rows. Matcher
+                outputs and kornia LAFs too (``bclfilter.inputs``): ``filter_matches(pred, K1,
+                K2)`` with a LightGlue / SuperGlue / hloc dict ``pred`` in place of ``kp1,
+                kp2, matches``; LAFs ``(1, N, 2, 3)`` as ``kp1`` / ``kp2``.
             K1, K2: ``(3, 3)`` camera matrices (``K2`` defaults to ``K1``).
             threshold: pixels. prob, maxIters, refine: as in ``find_essential``.
+            distCoeffs1, distCoeffs2: OpenCV distortion coefficients of image 1 / 2, undone
+                before the network (``cv2.undistortPoints``).
         Returns:
-            The kept matches in the type given (a list of the same objects, or an ``(M', 2)``
-            array of the same dtype), plus ``info`` (with ``E``, ``mask (M,)`` bool over the
+            The kept matches in the type given (a list of the same objects, an ``(M', 2)``
+            array of the same dtype, a tensor on the same device, or the matcher's dict with
+            the rejected matches removed), plus ``info`` (with ``E``, ``mask (M,)`` bool over the
             input matches and everything ``find_essential`` reports) if ``return_info``.
             Fewer than 5 usable matches give an empty result and ``info["fallback"]`` says so.
         """
-        return self.filter_matches_batch([(kp1, kp2, matches, K1, K2)], threshold=threshold,
-                                         prob=prob, maxIters=maxIters, refine=refine,
+        item = _filter_item(kp1, kp2, matches, K1, K2)
+        return self.filter_matches_batch([item], threshold=threshold, prob=prob,
+                                         maxIters=maxIters, refine=refine,
+                                         distCoeffs1=distCoeffs1, distCoeffs2=distCoeffs2,
                                          return_info=return_info)[0]
 
     def filter_matches_batch(self, items: Sequence[tuple], *, threshold: float = 1.0,
                              prob: float = 0.999, maxIters: int = 1000, refine=_UNSET,
+                             distCoeffs1=None, distCoeffs2=None,
                              return_info: bool = False) -> list:
         """``filter_matches`` for many pairs: ``items = [(kp1, kp2, matches, K1, K2), ...]``
-        (``K2`` may be ``None`` or left out); one result per item, equal to the per-pair one."""
+        (``K2`` may be ``None`` or left out; ``(pred, K1[, K2])`` for a matcher's dict); one
+        result per item, equal to the per-pair one."""
         chosen = _resolve_refine(_UNSET, self.refine if refine is _UNSET else refine)
         prob = _positive("prob", prob, below_one=True)
         max_iters = _positive("maxIters", maxIters, integer=True)
         parsed, prepared, slots = [], [], []
         for i, item in enumerate(items):
+            if isinstance(item, (tuple, list)) and item and is_matcher_output(item[0]) \
+                    and len(item) in (2, 3):
+                kp1, kp2, pairs, rebuild = split_matcher_output(item[0])
+                K1, K2 = item[1], item[2] if len(item) == 3 else None
+                pts1, pts2 = _keypoints("keypoints0", kp1), _keypoints("keypoints1", kp2)
+                _check_range(pairs, len(pts1), len(pts2))
+                parsed.append((pairs, rebuild))
+                prep = self._prepare(pts1[pairs[:, 0]], pts2[pairs[:, 1]], K1, K2, distCoeffs1,
+                                     distCoeffs2, threshold, n_min=0)
+                slots.append(len(prepared) if len(pairs) >= 5 else None)
+                if len(pairs) >= 5:
+                    prepared.append(prep)
+                continue
             if not isinstance(item, (tuple, list)) or len(item) not in (4, 5):
-                raise TypeError(f"items[{i}] must be (kp1, kp2, matches, K1[, K2])")
+                raise TypeError(f"items[{i}] must be (kp1, kp2, matches, K1[, K2]) or (pred, "
+                                f"K1[, K2]) with a matcher's output dict pred")
             kp1, kp2, matches, K1, *rest = item
             K2 = rest[0] if rest else None
             pts1, pts2 = _keypoints("kp1", kp1), _keypoints("kp2", kp2)
             pairs, rebuild = _matches(matches, len(pts1), len(pts2))
             parsed.append((pairs, rebuild))
             # checks the cameras and threshold even when there are too few matches
-            prep = self._prepare(pts1[pairs[:, 0]], pts2[pairs[:, 1]], K1, K2, None, None,
-                                 threshold, n_min=0)
+            prep = self._prepare(pts1[pairs[:, 0]], pts2[pairs[:, 1]], K1, K2, distCoeffs1,
+                                 distCoeffs2, threshold, n_min=0)
             if len(pairs) >= 5:
                 slots.append(len(prepared))
                 prepared.append(prep)
@@ -527,6 +554,8 @@ def _keypoints(name: str, kp) -> np.ndarray:
             raise TypeError(f"{name} mixes cv2.KeyPoint with {type(kp[bad[0]]).__name__} "
                             f"(index {bad[0]})")
         return _points(name, [k.pt for k in kp])
+    if is_laf(kp):  # kornia local affine frames: their centres
+        kp = laf_centers(kp)
     return _points(name, kp)
 
 
@@ -545,6 +574,8 @@ def _matches(matches, n1: int, n2: int):
         pairs = arr.astype(np.int64)
 
         def rebuild(keep):
+            if isinstance(matches, torch.Tensor):  # tensors in, tensors out (same device)
+                return matches.reshape(-1, 2)[torch.as_tensor(keep, device=matches.device)]
             return arr[keep]
     elif isinstance(matches, (list, tuple)):
         items = list(matches)
@@ -573,13 +604,38 @@ def _matches(matches, n1: int, n2: int):
     else:
         raise TypeError(f"matches must be a list of cv2.DMatch, a knnMatch list of lists, or an "
                         f"(M, 2) int array, got {type(matches).__name__}")
+    _check_range(pairs, n1, n2)
+    return pairs, rebuild
+
+
+def _check_range(pairs: np.ndarray, n1: int, n2: int) -> None:
     for col, (n, name) in enumerate(((n1, "kp1 (queryIdx)"), (n2, "kp2 (trainIdx)"))):
         bad = (pairs[:, col] < 0) | (pairs[:, col] >= n)
         if bad.any():
             j = int(np.flatnonzero(bad)[0])
             raise ValueError(f"match {j} indexes {name} at {int(pairs[j, col])}, outside "
                              f"[0, {n}) ({int(bad.sum())} such matches)")
-    return pairs, rebuild
+
+
+def _filter_item(kp1, kp2, matches, K1, K2) -> tuple:
+    """``filter_matches``'s arguments as one ``filter_matches_batch`` item: ``(kp1, kp2,
+    matches, K1, K2)``, or ``(pred, K1, K2)`` for a matcher's dict (given positionally,
+    ``filter_matches(pred, K1, K2)``, or by keyword, ``filter_matches(pred, K1=K)``)."""
+    if is_matcher_output(kp1):
+        if K1 is None:  # positional: the cameras arrive in the kp2 / matches slots
+            K1, K2, rest = kp2, matches if K2 is None else K2, None
+        else:
+            rest = kp2 if kp2 is not None else matches
+        if rest is not None:
+            raise TypeError("filter_matches(pred, K1[, K2]) with a matcher's dict takes no "
+                            "separate keypoints or matches")
+        if K1 is None:
+            raise TypeError("filter_matches(pred, K1[, K2]) needs the camera matrix K1")
+        return (kp1, K1, K2)
+    missing = [n for n, v in (("kp2", kp2), ("matches", matches), ("K1", K1)) if v is None]
+    if missing:
+        raise TypeError(f"filter_matches(kp1, kp2, matches, K1[, K2]) is missing {missing}")
+    return (kp1, kp2, matches, K1, K2)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -638,9 +694,65 @@ def _pick_overload(args: tuple, kwargs: dict):
     return _ov_camera
 
 
+# Typed call forms for type checkers (the implementation below dispatches at run time).
+_Arr = Any  # points / cameras: numpy arrays, lists, CPU tensors
+_EMask = Tuple[Optional[np.ndarray], np.ndarray]
+_EMaskInfo = Tuple[Optional[np.ndarray], np.ndarray, Dict[str, Any]]
+
+
+@overload
+def find_essential_bcl(points1: _Arr, points2: _Arr, cameraMatrix: _Arr = ..., method: Any = ...,
+                       prob: float = ..., threshold: float = ..., maxIters: int = ...,
+                       mask: np.ndarray | None = ..., *, cameraMatrix2: _Arr | None = ...,
+                       refine: Any = ..., model: Any = ..., device: Any = ...,
+                       return_info: Literal[False] = ...) -> _EMask: ...
+@overload
+def find_essential_bcl(points1: _Arr, points2: _Arr, cameraMatrix: _Arr = ..., method: Any = ...,
+                       prob: float = ..., threshold: float = ..., maxIters: int = ...,
+                       mask: np.ndarray | None = ..., *, cameraMatrix2: _Arr | None = ...,
+                       refine: Any = ..., model: Any = ..., device: Any = ...,
+                       return_info: Literal[True]) -> _EMaskInfo: ...
+@overload
+def find_essential_bcl(points1: _Arr, points2: _Arr, focal: float = ...,
+                       pp: Tuple[float, float] = ..., method: Any = ..., prob: float = ...,
+                       threshold: float = ..., maxIters: int = ...,
+                       mask: np.ndarray | None = ..., *, refine: Any = ..., model: Any = ...,
+                       device: Any = ..., return_info: Literal[False] = ...) -> _EMask: ...
+@overload
+def find_essential_bcl(points1: _Arr, points2: _Arr, focal: float = ...,
+                       pp: Tuple[float, float] = ..., method: Any = ..., prob: float = ...,
+                       threshold: float = ..., maxIters: int = ...,
+                       mask: np.ndarray | None = ..., *, refine: Any = ..., model: Any = ...,
+                       device: Any = ..., return_info: Literal[True]) -> _EMaskInfo: ...
+@overload
+def find_essential_bcl(points1: _Arr, points2: _Arr, cameraMatrix1: _Arr, distCoeffs1: _Arr,
+                       cameraMatrix2: _Arr, distCoeffs2: _Arr, method: Any = ...,
+                       prob: float = ..., threshold: float = ...,
+                       mask: np.ndarray | None = ..., *, maxIters: int = ..., refine: Any = ...,
+                       model: Any = ..., device: Any = ...,
+                       return_info: Literal[False] = ...) -> _EMask: ...
+@overload
+def find_essential_bcl(points1: _Arr, points2: _Arr, cameraMatrix1: _Arr, distCoeffs1: _Arr,
+                       cameraMatrix2: _Arr, distCoeffs2: _Arr, method: Any = ...,
+                       prob: float = ..., threshold: float = ...,
+                       mask: np.ndarray | None = ..., *, maxIters: int = ..., refine: Any = ...,
+                       model: Any = ..., device: Any = ...,
+                       return_info: Literal[True]) -> _EMaskInfo: ...
+@overload
+def find_essential_bcl(points1: _Arr, points2: _Arr, cameraMatrix1: _Arr, cameraMatrix2: _Arr,
+                       dist_coeff1: _Arr, dist_coeff2: _Arr, params: cv2.UsacParams,
+                       mask: np.ndarray | None = ..., *, refine: Any = ..., model: Any = ...,
+                       device: Any = ..., return_info: Literal[False] = ...) -> _EMask: ...
+@overload
+def find_essential_bcl(points1: _Arr, points2: _Arr, cameraMatrix1: _Arr, cameraMatrix2: _Arr,
+                       dist_coeff1: _Arr, dist_coeff2: _Arr, params: cv2.UsacParams,
+                       mask: np.ndarray | None = ..., *, refine: Any = ..., model: Any = ...,
+                       device: Any = ..., return_info: Literal[True]) -> _EMaskInfo: ...
+
+
 def find_essential_bcl(points1, points2, *args, refine="method", model: BCLNet | None = None,
                        device: str | torch.device | None = None, return_info: bool = False,
-                       **kwargs):
+                       **kwargs) -> _EMask | _EMaskInfo:
     """``cv2.findEssentialMat`` with BCLNet in front: the same calls, the same return types.
 
     All four OpenCV overloads, positionally or by keyword (OpenCV's parameter names):
@@ -734,24 +846,28 @@ def find_essential_bcl(points1, points2, *args, refine="method", model: BCLNet |
     return (E, mask, info) if return_info else (E, mask)
 
 
-def filter_matches(kp1, kp2, matches, K1, K2=None, *, threshold: float = 1.0,
+def filter_matches(kp1, kp2=None, matches=None, K1=None, K2=None, *, threshold: float = 1.0,
                    prob: float = 0.999, maxIters: int = 1000, refine="method",
                    model: BCLNet | None = None, device: str | torch.device | None = None,
-                   return_info: bool = False):
+                   distCoeffs1=None, distCoeffs2=None, return_info: bool = False):
     """Keep the matches consistent with the two-view geometry BCLNet finds.
 
     Args:
-        kp1, kp2: ``list[cv2.KeyPoint]`` or ``(K_i, 2)`` pixel arrays.
+        kp1, kp2: ``list[cv2.KeyPoint]``, ``(K_i, 2)`` pixel arrays / tensors, or kornia LAFs
+            ``(1, K_i, 2, 3)``.
         matches: ``list[cv2.DMatch]``, a ``knnMatch`` list of lists (first of each used), or an
-            ``(M, 2)`` int array of ``[idx1, idx2]``.
+            ``(M, 2)`` int array / tensor of ``[idx1, idx2]``. A LightGlue / SuperGlue / hloc
+            dict replaces all three: ``filter_matches(pred, K1, K2)`` (``bclfilter.inputs``).
         K1, K2: ``(3, 3)`` camera matrices (``K2`` defaults to ``K1``).
+        distCoeffs1, distCoeffs2: OpenCV distortion coefficients, undone before the network.
         threshold: pixels. prob, maxIters: for the robust estimator.
         refine: as in ``find_essential_bcl`` (default USAC_MAGSAC).
         model, device: as in ``find_essential_bcl``.
         return_info: also return the info dict (``E``, ``mask (M,)`` over the input matches,
             ``fallback``, ...).
     Returns:
-        The kept matches, in the type given; ``(kept, info)`` with ``return_info``. Fewer than
+        The kept matches, in the type given (tensors stay tensors on their device, a dict
+        comes back as a dict); ``(kept, info)`` with ``return_info``. Fewer than
         5 matches give an empty result (``info["fallback"]`` says so).
     Raises:
         ValueError: indices out of range, bad shapes, NaN/inf, singular cameras.
@@ -760,4 +876,6 @@ def filter_matches(kp1, kp2, matches, K1, K2=None, *, threshold: float = 1.0,
     return _filter_for(model, device).filter_matches(kp1, kp2, matches, K1, K2,
                                                       threshold=threshold, prob=prob,
                                                       maxIters=maxIters, refine=refine,
+                                                      distCoeffs1=distCoeffs1,
+                                                      distCoeffs2=distCoeffs2,
                                                       return_info=return_info)

@@ -5,6 +5,7 @@
     bclfilter match IMG1 IMG2      filter the matches of two images; JSON to stdout or --json
     bclfilter bench ...            the benchmark (bclfilter.bench)
     bclfilter bench --speed ...    the speed benchmark (benchmarks/speed.py, source checkout)
+    bclfilter export --format onnx|torchscript --out FILE   export the network (bclfilter.export)
 
 Messages for people go to stderr, so ``bclfilter match ... > out.json`` stays clean JSON.
 """
@@ -218,14 +219,37 @@ def _demo(args: argparse.Namespace) -> int:
 
 
 def _load_K(path: str, name: str) -> np.ndarray:
+    return _load_K_dist(path, name)[0]
+
+
+def _load_K_dist(path: str, name: str):
+    """A K file: 9 numbers (3x3, row-major), optionally followed by 4, 5, 8, 12 or 14 OpenCV
+    distortion coefficients -> ``(K, dist or None)``."""
     try:
-        K = np.loadtxt(path, dtype=np.float64)
+        vals = np.loadtxt(path, dtype=np.float64, ndmin=1).reshape(-1)
     except (OSError, ValueError) as exc:
         raise SystemExit(f"bclfilter: cannot read {name} from {path}: {exc}") from None
-    if K.size != 9:
+    if vals.size < 9 or vals.size - 9 not in (0, 4, 5, 8, 12, 14):
         raise SystemExit(f"bclfilter: {name} file {path} must hold a 3x3 matrix (9 numbers), "
-                         f"got {K.size}")
-    return K.reshape(3, 3)
+                         f"optionally followed by 4, 5, 8, 12 or 14 distortion coefficients; "
+                         f"got {vals.size} numbers")
+    return vals[:9].reshape(3, 3), (vals[9:] if vals.size > 9 else None)
+
+
+def _distortion(args, d1_file, d2_file):
+    """``(dist1, dist2)`` from --dist / --dist2 or the K files (flags win, and say so)."""
+    d1 = np.asarray(args.dist, np.float64) if args.dist else d1_file
+    d2 = np.asarray(args.dist2, np.float64) if args.dist2 else (
+        d2_file if args.K2 else (d1 if args.dist else d1_file))
+    for name, flag, from_file in (("--dist", args.dist, d1_file), ("--dist2", args.dist2,
+                                                                    d2_file)):
+        if flag and from_file is not None:
+            _say(f"bclfilter: {name} given: the distortion in the K file is ignored")
+    for name, d in (("--dist", d1), ("--dist2", d2)):
+        if d is not None and d.size not in (4, 5, 8, 12, 14):
+            raise SystemExit(f"bclfilter: {name} takes 4, 5, 8, 12 or 14 OpenCV distortion "
+                             f"coefficients (k1 k2 p1 p2 [k3 ...]), got {d.size}")
+    return d1, d2
 
 
 def _intrinsics(args, img1, img2):
@@ -234,8 +258,8 @@ def _intrinsics(args, img1, img2):
     if args.K2 and not args.K:
         raise SystemExit("bclfilter: --K2 needs --K (the first camera) too")
     if args.K:
-        K1 = _load_K(args.K, "--K")
-        K2 = _load_K(args.K2, "--K2") if args.K2 else K1
+        K1, args.dist_file1 = _load_K_dist(args.K, "--K")
+        K2, args.dist_file2 = _load_K_dist(args.K2, "--K2") if args.K2 else (K1, None)
         return K1, K2, "file"
     if args.focal:
         def k(img):
@@ -253,17 +277,42 @@ def _intrinsics(args, img1, img2):
 
 
 def _npz_matches(path: str):
-    data = np.load(path)
+    try:
+        data = np.load(path)
+    except (OSError, ValueError) as exc:
+        raise SystemExit(f"bclfilter: cannot read {path} as an npz file: {exc}") from None
     keys = set(data.files)
+    if {"keypoints0", "keypoints1"} <= keys:  # LightGlue / SuperGlue / hloc names
+        from .inputs import split_matcher_output
+
+        pred = {k: data[k] for k in keys}
+        if not {"matches0", "matches"} & keys:
+            raise SystemExit(f"bclfilter: {path} has LightGlue/hloc keypoints0/keypoints1 but "
+                             f"neither 'matches0' (N0,) (-1 = unmatched) nor 'matches' (M, 2); "
+                             f"it has {sorted(keys)}")
+        try:
+            kp1, kp2, idx, _ = split_matcher_output(pred)
+        except TypeError as exc:
+            raise SystemExit(f"bclfilter: {path}: {exc}") from None
+        except ValueError as exc:
+            raise SystemExit(f"bclfilter: {path}: {exc}") from None
+        return (np.asarray(kp1, np.float64).reshape(-1, 2),
+                np.asarray(kp2, np.float64).reshape(-1, 2), idx)
     for need in ("keypoints1", "keypoints2"):
         if need not in keys:
             raise SystemExit(f"bclfilter: {path} needs arrays 'keypoints1', 'keypoints2' and "
-                             f"either 'matches' (M, 2) or 'descriptors1', 'descriptors2'; it "
+                             f"either 'matches' (M, 2) or 'descriptors1', 'descriptors2' (or "
+                             f"LightGlue/hloc's 'keypoints0', 'keypoints1', 'matches0'); it "
                              f"has {sorted(keys)}")
     kp1 = np.asarray(data["keypoints1"], np.float64).reshape(-1, 2)
     kp2 = np.asarray(data["keypoints2"], np.float64).reshape(-1, 2)
     if "matches" in keys:
-        return kp1, kp2, np.asarray(data["matches"])
+        m = np.asarray(data["matches"])
+        if m.dtype.kind not in "iu":
+            raise SystemExit(f"bclfilter: {path}: 'matches' must hold integer index pairs "
+                             f"(M, 2), got dtype {m.dtype} (scores or coordinates by "
+                             f"mistake? convert with .astype(int) if they are indices)")
+        return kp1, kp2, m
     if {"descriptors1", "descriptors2"} <= keys:
         return _np_matches(kp1, kp2, data["descriptors1"], data["descriptors2"])
     raise SystemExit(f"bclfilter: {path} has keypoints but neither 'matches' nor "
@@ -280,29 +329,38 @@ def _match(args: argparse.Namespace) -> int:
     if args.threads:
         torch.set_num_threads(args.threads)
     img1, img2 = _read_image(args.image1), _read_image(args.image2)
+    args.dist_file1 = args.dist_file2 = None
     K1, K2, source = _intrinsics(args, img1, img2)
+    d1, d2 = _distortion(args, args.dist_file1, args.dist_file2)
     if args.npz:
+        if args.features is not None:
+            _say(f"bclfilter: --features {args.features} is ignored: the keypoints and matches "
+                 f"come from --npz {args.npz}")
         kp1, kp2, idx = _npz_matches(args.npz)
         features = f"npz:{args.npz}"
     else:
+        args.features = args.features or "sift"
         kp1, kp2, idx = _sift_matches(img1, img2, args.features, args.n_features)
         features = f"{args.features} ({args.n_features})"
     filt, base = _make_filter(args)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", BCLFilterWarning)
         kept, info = filt.filter_matches(kp1, kp2, idx, K1, K2, threshold=args.threshold,
-                                         maxIters=args.max_iters, return_info=True)
+                                         maxIters=args.max_iters, distCoeffs1=d1,
+                                         distCoeffs2=d2, return_info=True)
     E = info["E"]
     R = t = None
     if E is not None and len(kept) >= 5:
         import cv2
 
-        x1 = cv2.undistortPoints(kp1[kept[:, 0]].reshape(-1, 1, 2), K1, None)
-        x2 = cv2.undistortPoints(kp2[kept[:, 1]].reshape(-1, 1, 2), K2, None)
+        x1 = cv2.undistortPoints(kp1[kept[:, 0]].reshape(-1, 1, 2), K1, d1)
+        x2 = cv2.undistortPoints(kp2[kept[:, 1]].reshape(-1, 1, 2), K2, d2)
         _, R, t, _ = cv2.recoverPose(E, x1, x2, cameraMatrix=np.eye(3))
     result = {
         "image1": str(args.image1), "image2": str(args.image2),
-        "intrinsics": {"source": source, "K1": K1.tolist(), "K2": K2.tolist()},
+        "intrinsics": {"source": source, "K1": K1.tolist(), "K2": K2.tolist(),
+                       "dist1": None if d1 is None else np.asarray(d1).tolist(),
+                       "dist2": None if d2 is None else np.asarray(d2).tolist()},
         "features": features, "num_keypoints": [len(kp1), len(kp2)],
         "num_matches": int(len(idx)), "num_inliers": int(len(kept)),
         "threshold_px": args.threshold, "method": _label(base, args.refine),
@@ -413,16 +471,61 @@ def build_parser() -> argparse.ArgumentParser:
                        help="principal point (default: image centre)")
     match.add_argument("--fov", type=float, default=None,
                        help="field of view (deg) for the image-size approximation")
-    match.add_argument("--features", choices=("sift", "orb"), default="sift")
+    match.add_argument("--dist", type=float, nargs="+", metavar="D",
+                       help="OpenCV distortion coefficients k1 k2 p1 p2 [k3 ...] of image 1 "
+                            "(and of image 2 without --K2); or append them to the --K file "
+                            "after its 9 numbers")
+    match.add_argument("--dist2", type=float, nargs="+", metavar="D",
+                       help="distortion coefficients of image 2 (default: those of --K2's "
+                            "file with --K2, else those of image 1)")
+    match.add_argument("--features", choices=("sift", "orb"), default=None,
+                       help="detector when there is no --npz (default sift)")
     match.add_argument("--npz", help="npz with keypoints1, keypoints2 and matches or "
-                                     "descriptors1/descriptors2 (instead of --features)")
+                                     "descriptors1/descriptors2, or LightGlue/hloc's "
+                                     "keypoints0, keypoints1 and matches0 or matches "
+                                     "(instead of --features)")
     match.add_argument("--json", help="write the JSON here instead of stdout")
     match.add_argument("--viz", help="write a picture of the kept matches (PNG)")
     match.set_defaults(func=_match)
 
     sub.add_parser("bench", add_help=False,
                    help="benchmark (bclfilter.bench); 'bclfilter bench --help' for its options")
+
+    exp = sub.add_parser("export", help="write the network as ONNX or TorchScript "
+                                        "(dynamic N and B; bclfilter.export)")
+    exp.add_argument("--format", choices=("onnx", "torchscript"), required=True)
+    exp.add_argument("--out", required=True, help="file to write")
+    exp.add_argument("--precision", choices=("fp32", "fp16"), default="fp32")
+    exp.add_argument("--weights", help="BCLNet weights file (default: shipped / "
+                                       "$BCLFILTER_WEIGHTS)")
+    exp.add_argument("--opset", type=int, default=18, help="ONNX opset (>= 17)")
+    exp.set_defaults(func=_export)
+    parser.add_argument("--version", action="version",
+                        version=f"bclfilter {_version()}")
     return parser
+
+
+def _version() -> str:
+    from . import __version__
+
+    return __version__
+
+
+def _export(args: argparse.Namespace) -> int:
+    from .export import export_model
+    from .weights import WeightsError, load_model
+
+    try:
+        model = load_model(args.weights) if args.weights else load_model()
+    except WeightsError as exc:
+        raise SystemExit(f"bclfilter export: {exc}") from None
+    t0 = time.perf_counter()
+    out = export_model(args.out, format=args.format, model=model, precision=args.precision,
+                       opset=args.opset)
+    _say(f"bclfilter export: {args.format} ({args.precision}) written to {out} in "
+         f"{time.perf_counter() - t0:.0f} s; inputs x (B, N, 4), outputs kept (B, N/4), "
+         f"weights (B, N/4); open it with bclfilter.load_exported({str(out)!r})")
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:
