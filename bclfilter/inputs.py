@@ -59,8 +59,8 @@ def laf_centers(laf):
 
 def _drop_batch(name: str, value, ndim_unbatched: int):
     """``value`` without a leading batch dim of 1 (an unbatched value is returned as is)."""
-    if isinstance(value, (list, tuple)) and ndim_unbatched == 2 and value \
-            and hasattr(value[0], "shape"):  # LightGlue's `matches`: a list of (M, 2) per pair
+    if isinstance(value, (list, tuple)) and value and hasattr(value[0], "shape"):
+        # LightGlue's pruned `matches` / `scores`: a list with one (M, 2) / (M,) per pair
         if len(value) != 1:
             raise ValueError(f"{name} holds {len(value)} pairs; filter_matches takes one pair "
                              f"(use filter_matches_batch, or find_essential_torch with "
@@ -115,8 +115,8 @@ def split_matcher_output(data: Mapping) -> tuple[Any, Any, np.ndarray, Callable]
     kp2, _ = _drop_batch("keypoints1", data["keypoints1"], 2)
     raw = data[key]
     if key == "matches0":
-        m0, batched = _drop_batch("matches0", raw, 1)
-        m0 = _index_array("matches0", m0)
+        m0_raw, batched = _drop_batch("matches0", raw, 1)
+        m0 = _index_array("matches0", m0_raw)
         if m0.shape[0] != len(kp1):
             raise ValueError(f"matches0 must hold one entry per keypoints0 ({len(kp1)}), got "
                              f"{m0.shape[0]}")
@@ -139,7 +139,7 @@ def split_matcher_output(data: Mapping) -> tuple[Any, Any, np.ndarray, Callable]
         if key == "matches0":
             m0_new = np.full(len(kp1), -1, np.int64)
             m0_new[src[keep]] = pairs[keep, 1]
-            value = _restore(m0 if not isinstance(raw, torch.Tensor) else raw, m0_new)
+            value = _restore(m0_raw, m0_new)
             if batched == "batched":
                 value = value[None]
             out[key] = value

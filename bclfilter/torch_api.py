@@ -90,13 +90,14 @@ def find_essential_torch(kpts1: torch.Tensor, kpts2: torch.Tensor, K1: torch.Ten
         threshold: inlier threshold in pixels.
         refine: ``None`` (network only, differentiable) or a robust estimator name
             (``"magsac"``, ``"prosac"``, ``"ransac"``, ``"lmeds"``, ``"poselib"``, ...).
-        model: a ``BCLNet`` (eval mode; its dtype is used, float64 for exact checks) or what
-            ``bclfilter.load_exported`` returns; default the shipped weights.
+        model: a ``BCLNet`` (eval mode; it runs in its own dtype, float64 for exact checks;
+            the geometry around it runs in float64) or what ``bclfilter.load_exported``
+            returns; default the shipped weights.
         prob, max_iters: for the robust estimator (refinement and fallback).
 
     Returns:
-        A dict of tensors on ``kpts1``'s device (the leading ``B`` dropped for ``(N, 2)``
-        input):
+        A dict of tensors on ``kpts1``'s device, floats in ``kpts1``'s dtype (the leading
+        ``B`` dropped for ``(N, 2)`` input):
 
         * ``E`` ``(B, 3, 3)``: unit Frobenius norm, ``x2^T E x1 = 0``; NaN for a pair where
           even the fallback found none;
@@ -105,10 +106,10 @@ def find_essential_torch(kpts1: torch.Tensor, kpts2: torch.Tensor, K1: torch.Ten
         * ``inliers`` ``(B, N)`` bool: squared Sampson distance ``<= (threshold / f) ** 2``;
         * ``kept`` ``(B, N2)`` int64: indices into the input of the points the network kept
           for its eight-point (``-1`` where a pair had fewer);
-        * ``R`` ``(B, 3, 3)``, ``t`` ``(B, 3)`` (``X2 = R X1 + t``, unit ``t``) when a
-          refinement ran (NaN where no pose was found);
+        * ``R`` ``(B, 3, 3)``, ``t`` ``(B, 3)``: ``X2 = R X1 + t``, unit ``t``, from
+          ``cv2.recoverPose`` on the final inliers (no gradient; NaN where no pose was found);
         * ``fallback``: list of ``B`` reasons (``None`` where the requested path ran);
-          ``backend``: list of ``B`` names.
+          ``backend``: list of ``B`` names (one reason / name for ``(N, 2)`` input).
 
     Raises:
         TypeError: non-tensor or non-float input. ValueError: shapes that do not fit, a
@@ -163,16 +164,19 @@ def find_essential_torch(kpts1: torch.Tensor, kpts2: torch.Tensor, K1: torch.Ten
         dev, dtype = param.device, param.dtype
     else:
         dev, dtype = p1.device, torch.float64
-    # Normalise on the model's device in its dtype (differentiable casts and copies).
-    Kd = [K.to(dev, dtype) for K in Ks]
-    x = normalize_correspondences(p1.to(dev, dtype), p2.to(dev, dtype), *Kd)   # (B, N, 4)
+    # Normalise on the model's device in float64 (as the numpy API does; the network gets its
+    # own dtype, the refinement and the verification the float64 points); casts and copies
+    # are differentiable.
+    f64 = torch.float64 if dev.type != "mps" else torch.float32  # MPS has no float64
+    Kd = [K.to(dev, f64) for K in Ks]
+    x = normalize_correspondences(p1.to(dev, f64), p2.to(dev, f64), *Kd)       # (B, N, 4)
     focal = torch.stack([Kd[0][:, 0, 0], Kd[0][:, 1, 1], Kd[1][:, 0, 0], Kd[1][:, 1, 1]],
                         -1).abs().mean(-1)                                        # (B,)
     thr_n = thr / focal                                                           # (B,)
 
     counts = valid.sum(1).tolist()
-    E = torch.full((b, 3, 3), float("nan"), dtype=dtype, device=dev)
-    probs = torch.zeros(b, n, dtype=dtype, device=dev)
+    E = torch.full((b, 3, 3), float("nan"), dtype=f64, device=dev)
+    probs = torch.zeros(b, n, dtype=f64, device=dev)
     inl = torch.zeros(b, n, dtype=torch.bool, device=dev)
     R = torch.full((b, 3, 3), float("nan"), dtype=torch.float64)
     t = torch.full((b, 3), float("nan"), dtype=torch.float64)
@@ -193,14 +197,14 @@ def find_essential_torch(kpts1: torch.Tensor, kpts2: torch.Tensor, K1: torch.Ten
     idx_of = [torch.nonzero(valid[i].to(dev)).squeeze(1) for i in range(b)]
     for c, members in groups.items():
         xs = torch.stack([x[i].index_select(0, idx_of[i]) for i in members])     # (G, c, 4)
-        out = model(xs)
+        out = model(xs.to(dtype))
         for j, i in enumerate(members):
             sel = idx_of[i]
             kept_rows[i] = sel[out.kept[1][j]]
             n2 = max(n2, len(kept_rows[i]))
-            scores = out.scores[j].clamp(0.0, 1.0)
+            scores = out.scores[j].to(f64).clamp(0.0, 1.0)
             if name is None:
-                e = _essential_projection(out.E_hat[j])
+                e = _essential_projection(out.E_hat[j].to(f64))
                 d = sampson_distance(xs[j][None], e[None])[0]
                 ok = d <= thr_n[i] ** 2
                 why = _degenerate(e, ok)
@@ -209,6 +213,7 @@ def find_essential_torch(kpts1: torch.Tensor, kpts2: torch.Tensor, K1: torch.Ten
                     probs[i] = probs[i].index_put((sel,), scores)
                     inl[i] = inl[i].index_put((sel,), ok)
                     backend[i] = "BCLNET"
+                    _pose_into(R, t, i, e.detach(), xs[j], ok)
                     continue
                 fallback[i] = f"degenerate BCLNET result: {why}"
             xn = xs[j].detach().double().cpu().numpy()
@@ -233,14 +238,13 @@ def find_essential_torch(kpts1: torch.Tensor, kpts2: torch.Tensor, K1: torch.Ten
             warnings.warn(f"bclfilter: pair {i}: {why}", BCLFilterWarning,
                           stacklevel=_caller_level())
 
-    home = p1.device
-    res: dict[str, Any] = {"E": E.to(home), "probabilities": probs.to(home),
+    home, dt = p1.device, p1.dtype
+    res: dict[str, Any] = {"E": E.to(home, dt), "probabilities": probs.to(home, dt),
                            "inliers": inl.to(home), "kept": kept.to(home),
                            "fallback": fallback, "backend": backend}
-    if name is not None or any(f is not None for f in fallback):
-        res["R"], res["t"] = R.to(home, dtype), t.to(home, dtype)
+    res["R"], res["t"] = R.to(home, dt), t.to(home, dt)
     if not batched:
-        res = {k: (v[0] if isinstance(v, torch.Tensor) else v) for k, v in res.items()}
+        res = {k: v[0] for k, v in res.items()}
     return res
 
 
@@ -299,3 +303,14 @@ def _store(i, r, sel, xn, scores, E, probs, inl, R, t, backend, fallback):
     if r.inliers.sum() >= 5:
         Rm, tv, _, _ = recover_pose(Ei, xn[:, :2], xn[:, 2:], mask=r.inliers)
         R[i], t[i] = torch.from_numpy(Rm), torch.from_numpy(tv)
+
+
+def _pose_into(R, t, i, E, x, inliers) -> None:
+    """``cv2.recoverPose`` (cheirality) of pair ``i`` on its final inliers, into ``R``, ``t``
+    (no gradient: OpenCV)."""
+    from .geometry import recover_pose
+
+    xn = x.detach().double().cpu().numpy()
+    Rm, tv, _, _ = recover_pose(E.double().cpu().numpy(), xn[:, :2], xn[:, 2:],
+                                mask=inliers.cpu().numpy())
+    R[i], t[i] = torch.from_numpy(Rm), torch.from_numpy(tv)

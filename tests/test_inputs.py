@@ -1,0 +1,239 @@
+"""Matcher outputs through filter_matches: each input style round-trips its type; distortion;
+the CLI's --npz (LightGlue / hloc names, float indices), --dist and --features notes."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+import bclfilter
+from bclfilter.data.synthetic import SyntheticConfig, generate_pairs
+from bclfilter.inputs import laf_centers, matched_keypoints, split_matcher_output
+
+ASSETS = Path(bclfilter.__file__).parent / "assets" / "leuven"
+
+
+@pytest.fixture(scope="module")
+def model():
+    return bclfilter.load_model()
+
+
+@pytest.fixture(scope="module")
+def scene():
+    """A pair with 200 extra unmatched keypoints in image 0 and shuffled keypoints in image 1:
+    (kp0 (N0, 2), kp1 (N1, 2), matches0 (N0,) with -1, K1, K2)."""
+    p = generate_pairs(5, 1, SyntheticConfig.from_dict({"n_points": 300,
+                                                        "inlier_ratio": 0.5}))[0]
+    rng = np.random.default_rng(0)
+    kp0 = np.vstack([p.kp1, rng.uniform(0, 400, (40, 2))])
+    perm = rng.permutation(len(p.kp2))
+    kp1 = p.kp2[perm]
+    matches0 = np.full(len(kp0), -1, np.int64)
+    matches0[:len(p.kp1)] = np.argsort(perm)  # keypoint i of image 0 <-> its partner
+    # float32-exact coordinates, so that cv2.KeyPoint (float32) carries the same points
+    f32 = lambda a: a.astype(np.float32).astype(np.float64)  # noqa: E731
+    return f32(kp0), f32(kp1), matches0, p.K1, p.K2
+
+
+@pytest.fixture(scope="module")
+def reference(scene, model):
+    """filter_matches on plain (M, 2) arrays: the mask every other input style must give."""
+    kp0, kp1, m0, K1, K2 = scene
+    pairs = np.stack([np.flatnonzero(m0 >= 0), m0[m0 >= 0]], 1)
+    kept, info = bclfilter.filter_matches(kp0, kp1, pairs, K1, K2, model=model,
+                                          return_info=True)
+    assert info["fallback"] is None and 20 < len(kept) < len(pairs)
+    return pairs, info["mask"]
+
+
+def test_tensor_matches_come_back_as_tensors(scene, model, reference):
+    kp0, kp1, m0, K1, K2 = scene
+    pairs, keep = reference
+    t = torch.from_numpy(pairs).int()
+    kept = bclfilter.filter_matches(torch.from_numpy(kp0), torch.from_numpy(kp1),
+                                    t, K1, K2, model=model)
+    assert isinstance(kept, torch.Tensor) and kept.dtype == torch.int32
+    np.testing.assert_array_equal(kept.numpy(), pairs[keep])
+    arr = bclfilter.filter_matches(kp0, kp1, pairs.astype(np.int32), K1, K2, model=model)
+    assert isinstance(arr, np.ndarray) and arr.dtype == np.int32
+
+
+@pytest.mark.parametrize("batched", [False, True])
+def test_lightglue_dict_with_matches0_round_trips(scene, model, reference, batched):
+    kp0, kp1, m0, K1, K2 = scene
+    pairs, keep = reference
+    scores = torch.where(torch.from_numpy(m0) >= 0, 0.9, 0.0)
+    pred = {"keypoints0": torch.from_numpy(kp0), "keypoints1": torch.from_numpy(kp1),
+            "matches0": torch.from_numpy(m0), "matching_scores0": scores, "extra": "kept as is"}
+    if batched:
+        pred = {k: (v[None] if isinstance(v, torch.Tensor) else v) for k, v in pred.items()}
+    out = bclfilter.filter_matches(pred, K1, K2, model=model)
+    assert isinstance(out, dict) and set(out) == set(pred) and out["extra"] == "kept as is"
+    m_out = out["matches0"]
+    assert isinstance(m_out, torch.Tensor) and m_out.shape == pred["matches0"].shape
+    m_out = m_out.reshape(-1).numpy()
+    expected = np.full_like(m0, -1)
+    expected[pairs[keep, 0]] = pairs[keep, 1]
+    np.testing.assert_array_equal(m_out, expected)
+    s = out["matching_scores0"].reshape(-1)
+    assert torch.all((s > 0) == torch.from_numpy(m_out >= 0))
+    # keyword form too
+    out2 = bclfilter.filter_matches(pred, K1=K1, K2=K2, model=model)
+    assert torch.equal(out2["matches0"], out["matches0"])
+
+
+def test_lightglue_pruned_matches_list_and_hloc_numpy(scene, model, reference):
+    kp0, kp1, m0, K1, K2 = scene
+    pairs, keep = reference
+    sc = torch.rand(len(pairs))
+    pred = {"keypoints0": torch.from_numpy(kp0)[None], "keypoints1": torch.from_numpy(kp1)[None],
+            "matches": [torch.from_numpy(pairs)], "scores": [sc]}
+    out = bclfilter.filter_matches(pred, K1, K2, model=model)
+    assert isinstance(out["matches"], list) and torch.equal(out["matches"][0],
+                                                            torch.from_numpy(pairs[keep]))
+    assert torch.equal(out["scores"][0], sc[torch.from_numpy(keep)])
+    # hloc: numpy arrays, matches0 int16, unbatched
+    hloc = {"keypoints0": kp0, "keypoints1": kp1, "matches0": m0.astype(np.int16)}
+    out = bclfilter.filter_matches(hloc, K1, K2, model=model)
+    assert isinstance(out["matches0"], np.ndarray) and out["matches0"].dtype == np.int16
+    assert int((out["matches0"] >= 0).sum()) == int(keep.sum())
+
+
+def test_kornia_lafs_and_index_tensor(scene, model, reference):
+    kp0, kp1, m0, K1, K2 = scene
+    pairs, keep = reference
+
+    def lafs(kp):  # (1, N, 2, 3): scaled identity frames at the keypoints, as kornia builds
+        laf = torch.zeros(1, len(kp), 2, 3, dtype=torch.float64)
+        laf[0, :, 0, 0] = laf[0, :, 1, 1] = 3.0
+        laf[0, :, :, 2] = torch.from_numpy(kp)
+        return laf
+
+    l0 = lafs(kp0)
+    assert torch.equal(laf_centers(l0)[0], torch.from_numpy(kp0))
+    kept = bclfilter.filter_matches(l0, lafs(kp1), torch.from_numpy(pairs), K1, K2, model=model)
+    assert isinstance(kept, torch.Tensor)
+    np.testing.assert_array_equal(kept.numpy(), pairs[keep])
+
+
+def test_cv2_types_round_trip(scene, model, reference):
+    kp0, kp1, m0, K1, K2 = scene
+    pairs, keep = reference
+    k0 = [cv2.KeyPoint(float(x), float(y), 3) for x, y in kp0]
+    k1 = [cv2.KeyPoint(float(x), float(y), 3) for x, y in kp1]
+    dm = [cv2.DMatch(int(a), int(b), 0.0) for a, b in pairs]
+    kept = bclfilter.filter_matches(k0, k1, dm, K1, K2, model=model)
+    assert all(isinstance(m, cv2.DMatch) for m in kept)
+    assert [(m.queryIdx, m.trainIdx) for m in kept] == [tuple(r) for r in pairs[keep]]
+
+
+def test_bad_matcher_outputs_are_refused(scene, model, reference):
+    kp0, kp1, m0, K1, K2 = scene
+    base = {"keypoints0": kp0, "keypoints1": kp1}
+    with pytest.raises(TypeError, match="integer match indices"):
+        bclfilter.filter_matches({**base, "matches0": m0.astype(np.float32)}, K1, model=model)
+    with pytest.raises(ValueError, match="batch of 2 pairs"):
+        bclfilter.filter_matches({"keypoints0": np.stack([kp0, kp0]),
+                                  "keypoints1": np.stack([kp1, kp1]),
+                                  "matches0": np.stack([m0, m0])}, K1, model=model)
+    with pytest.raises(ValueError, match="'matches0'"):
+        bclfilter.filter_matches(base, K1, model=model)
+    with pytest.raises(ValueError, match="one entry per keypoints0"):
+        bclfilter.filter_matches({**base, "matches0": m0[:-1]}, K1, model=model)
+    with pytest.raises(ValueError, match="outside"):
+        bad = m0.copy()
+        bad[0] = len(kp1)
+        bclfilter.filter_matches({**base, "matches0": bad}, K1, model=model)
+    with pytest.raises(TypeError, match="no separate keypoints"):
+        bclfilter.filter_matches({**base, "matches0": m0}, kp1, np.zeros((3, 2), int), K1,
+                                 model=model)
+
+
+def test_matched_keypoints_feed_the_torch_api(scene, model, reference):
+    kp0, kp1, m0, K1, K2 = scene
+    pred = {"keypoints0": torch.from_numpy(kp0)[None], "keypoints1": torch.from_numpy(kp1)[None],
+            "matches0": torch.from_numpy(m0)[None]}
+    p1, p2, valid = matched_keypoints(pred)
+    assert p1.shape == (1, len(kp0), 2) and valid.sum() == (m0 >= 0).sum()
+    np.testing.assert_array_equal(p2[0, valid[0]].numpy(), kp1[m0[m0 >= 0]])
+    with torch.no_grad():
+        out = bclfilter.find_essential_torch(p1, p2, torch.from_numpy(K1),
+                                             torch.from_numpy(K2), mask=valid,
+                                             refine="magsac", model=model)
+    pairs, keep = reference
+    np.testing.assert_array_equal(out["inliers"][0, pairs[:, 0]].numpy(), keep)
+    _, _, idx, _ = split_matcher_output({k: v[0] for k, v in pred.items()})
+    np.testing.assert_array_equal(idx, pairs)
+
+
+def test_distortion_through_filter_matches(model):
+    p = generate_pairs(9, 1, SyntheticConfig.from_dict({"n_points": 300,
+                                                        "inlier_ratio": 0.5}))[0]
+    dist = np.array([-0.25, 0.08, 0.001, -0.001, 0.0])
+
+    def distort(kp, K):  # pixel -> normalised -> distorted pixel (cv2.projectPoints)
+        x = cv2.undistortPoints(kp.reshape(-1, 1, 2), K, None).reshape(-1, 2)
+        obj = np.c_[x, np.ones(len(x))]
+        return cv2.projectPoints(obj, np.zeros(3), np.zeros(3), K, dist)[0].reshape(-1, 2)
+
+    d1, d2 = distort(p.kp1, p.K1), distort(p.kp2, p.K2)
+    pairs = np.stack([np.arange(300), np.arange(300)], 1)
+    kept, info = bclfilter.filter_matches(d1, d2, pairs, p.K1, p.K2, distCoeffs1=dist,
+                                          distCoeffs2=dist, model=model, return_info=True)
+    E, mask = bclfilter.find_essential_bcl(d1, d2, p.K1, dist, p.K2, dist, model=model)
+    np.testing.assert_array_equal(info["mask"], mask[:, 0] > 0)
+    ignored = bclfilter.filter_matches(d1, d2, pairs, p.K1, p.K2, model=model)
+    true_kept = p.is_inlier[kept[:, 0]].sum()
+    assert true_kept > p.is_inlier[ignored[:, 0]].sum()  # undoing the distortion matters
+
+
+def _cli(*args, cwd):
+    return subprocess.run([sys.executable, "-m", "bclfilter.cli", *args], capture_output=True,
+                          text=True, timeout=300, cwd=cwd)
+
+
+def test_cli_npz_with_lightglue_names_dist_in_k_file_and_float_indices(tmp_path):
+    img1, img2 = ASSETS / "leuvenA.jpg", ASSETS / "leuvenB.jpg"
+    g1, g2 = cv2.imread(str(img1), 0), cv2.imread(str(img2), 0)
+    sift = cv2.SIFT_create(600)
+    k1, d1 = sift.detectAndCompute(g1, None)
+    k2, d2 = sift.detectAndCompute(g2, None)
+    m = cv2.BFMatcher().match(d1, d2)
+    m0 = -np.ones(len(k1), np.int16)
+    for x in m:
+        m0[x.queryIdx] = x.trainIdx
+    kp1 = np.array([k.pt for k in k1], np.float32)
+    kp2 = np.array([k.pt for k in k2], np.float32)
+    np.savez(tmp_path / "lg.npz", keypoints0=kp1[None], keypoints1=kp2[None], matches0=m0[None])
+    pairs = np.array([[x.queryIdx, x.trainIdx] for x in m])
+    np.savez(tmp_path / "float.npz", keypoints1=kp1, keypoints2=kp2,
+             matches=pairs.astype(np.float32))
+    K = np.loadtxt(ASSETS / "K.txt")
+    np.savetxt(tmp_path / "Kd.txt", np.r_[K.ravel(), [0.02, 0.0, 0.0, 0.0]][None])
+    out = _cli("match", str(img1), str(img2), "--npz", "lg.npz", "--features", "orb", "--K",
+               "Kd.txt", "--json", "o.json", cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    assert "--features orb is ignored" in out.stderr
+    res = json.loads((tmp_path / "o.json").read_text())
+    assert res["num_matches"] == int((m0 >= 0).sum())
+    assert res["intrinsics"]["dist1"] == [0.02, 0.0, 0.0, 0.0]
+    assert res["intrinsics"]["dist2"] == [0.02, 0.0, 0.0, 0.0]
+    out = _cli("match", str(img1), str(img2), "--npz", "lg.npz", "--K", "Kd.txt", "--K2",
+               str(ASSETS / "K.txt"), "--dist", "0.01", "0", "0", "0", "--json", "o2.json",
+               cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    assert "--dist given: the distortion in the K file is ignored" in out.stderr
+    res = json.loads((tmp_path / "o2.json").read_text())
+    assert res["intrinsics"]["dist1"] == [0.01, 0.0, 0.0, 0.0]
+    assert res["intrinsics"]["dist2"] is None  # --K2 names camera 2, which has none
+    out = _cli("match", str(img1), str(img2), "--npz", "float.npz", "--K", str(ASSETS / "K.txt"),
+               cwd=tmp_path)
+    assert out.returncode != 0 and "must hold integer index pairs" in out.stderr
+    out = _cli("match", str(img1), str(img2), "--npz", "lg.npz", "--K", str(ASSETS / "K.txt"),
+               "--dist", "0.1", "0.2", cwd=tmp_path)
+    assert out.returncode != 0 and "4, 5, 8, 12 or 14" in out.stderr
