@@ -1,7 +1,7 @@
 """Every example runs offline, with or without trained weights, in well under a minute.
 
 Without weights each example runs in its own subprocess (the fallback path, reported). With a
-weights file (random values: the network path) all four run in ONE subprocess, one after the
+weights file (random values: the network path) all of them run in ONE subprocess, one after the
 other, to pay Python's torch/OpenCV import once.
 """
 
@@ -23,6 +23,10 @@ CASES = {
                              ["| cv2 RANSAC |", "| cv2 USAC_MAGSAC |", "| BCLNet only |",
                               "| BCLNet+PROSAC (ordered) |"]),
     "superpoint_style.py": ([], ["filter_matches -> ndarray int64", "true matches:"]),
+    "lightglue_style.py": ([], ["filter_matches -> dict, matches0 Tensor (1, 1000)",
+                                "find_essential_torch -> E (1, 3, 3)"]),
+    "kornia_pipeline.py": ([], ["filter_matches -> Tensor", "torch.int64",
+                                "find_essential_torch -> E (1, 3, 3)"]),
 }
 NO_WEIGHTS = "no trained"  # compared in lower case
 

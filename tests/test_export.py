@@ -1,0 +1,151 @@
+"""ONNX / TorchScript export on the shipped weights: dynamic N (and B), the exported graph
+equal to the eager model at N = 300 and 1500, load_exported behind find_essential_bcl, CLI."""
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+import bclfilter
+from bclfilter.data.synthetic import SyntheticConfig, generate_pairs
+from bclfilter.export import OUTPUT_NAMES, export_model, load_exported
+
+NS = (300, 1500)
+
+
+@pytest.fixture(scope="module")
+def model():
+    return bclfilter.load_model()
+
+
+@pytest.fixture(scope="module")
+def scenes():
+    return {n: generate_pairs(3, 1, SyntheticConfig.from_dict({"n_points": n,
+                                                               "inlier_ratio": 0.3}))[0]
+            for n in NS}
+
+
+def _x(p):
+    x1 = np.linalg.solve(p.K1, np.c_[p.kp1, np.ones(len(p.kp1))].T).T[:, :2]
+    x2 = np.linalg.solve(p.K2, np.c_[p.kp2, np.ones(len(p.kp2))].T).T[:, :2]
+    return torch.from_numpy(np.c_[x1, x2]).float()[None]
+
+
+@pytest.fixture(scope="module")
+def torchscript_file(tmp_path_factory):
+    path = tmp_path_factory.mktemp("export") / "bclnet.pt"
+    out = subprocess.run([sys.executable, "-m", "bclfilter.cli", "export", "--format",
+                          "torchscript", "--out", str(path)], capture_output=True, text=True,
+                         timeout=600)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "written to" in out.stderr
+    return path
+
+
+@pytest.fixture(scope="module")
+def onnx_file(tmp_path_factory, model):
+    pytest.importorskip("onnxruntime")
+    pytest.importorskip("onnxscript")
+    path = tmp_path_factory.mktemp("export") / "bclnet.onnx"
+    export_model(path, format="onnx", model=model)  # about a minute on 2 cores
+    return path
+
+
+def _check_against_eager(exported, model, scenes):
+    for n, p in scenes.items():
+        x = _x(p)
+        with torch.inference_mode():
+            ref = model(x)
+        kept, w = exported.graph(torch.cat([x, x]))  # B = 2: the batch dim is dynamic too
+        assert kept.shape == (2, n // 4) and w.shape == (2, n // 4)
+        assert torch.equal(kept[0], kept[1])
+        assert set(kept[0].tolist()) == set(ref.kept[1][0].tolist())      # the same points
+        order = {int(i): j for j, i in enumerate(ref.kept[1][0])}
+        w_ref = ref.eight_point_weights[0, [order[int(i)] for i in kept[0]]]
+        # float32 rounding differs (the export uses the "reference" graph convolution, and
+        # exp() of the weight logit amplifies it): a few per cent in L1 at most
+        assert (w[0] - w_ref).abs().sum() / w_ref.abs().sum() < 0.05
+        out = exported(x.double())
+        e, e_ref = out.E_hat[0], ref.E_hat[0].double()
+        assert torch.allclose(e * torch.sign((e * e_ref).sum()), e_ref, atol=1e-2)
+        # the final masks: identical after the default refinement, ~identical network-only
+        for refine in ("magsac", None):
+            E0, m0 = bclfilter.find_essential_bcl(p.kp1, p.kp2, p.K1, cameraMatrix2=p.K2,
+                                                  refine=refine, model=model)
+            E1, m1, info = bclfilter.find_essential_bcl(p.kp1, p.kp2, p.K1, cameraMatrix2=p.K2,
+                                                        refine=refine, model=exported,
+                                                        return_info=True)
+            assert info["fallback"] is None
+            if refine is None:
+                assert (m0 == m1).mean() >= 0.995, (n, (m0 != m1).sum())
+            else:
+                np.testing.assert_array_equal(m0, m1)
+
+
+def test_torchscript_export_is_dynamic_in_n_and_equals_eager(torchscript_file, model, scenes):
+    exported = load_exported(torchscript_file)
+    assert exported.exported_format == "torchscript" and exported.config == model.config
+    _check_against_eager(exported, model, scenes)
+
+
+def test_onnx_export_is_dynamic_in_n_and_equals_eager(onnx_file, model, scenes):
+    import onnx
+
+    proto = onnx.load(str(onnx_file))
+    assert max(o.version for o in proto.opset_import if o.domain in ("", "ai.onnx")) >= 17
+    assert [o.name for o in proto.graph.output] == list(OUTPUT_NAMES)
+    dims = proto.graph.input[0].type.tensor_type.shape.dim
+    assert [d.dim_param != "" for d in dims] == [True, True, False] and dims[2].dim_value == 4
+    exported = load_exported(onnx_file)
+    assert exported.exported_format == "onnx"
+    _check_against_eager(exported, model, scenes)
+    # the torch API takes it too
+    p = scenes[300]
+    out = bclfilter.find_essential_torch(torch.from_numpy(p.kp1), torch.from_numpy(p.kp2),
+                                         torch.from_numpy(p.K1), torch.from_numpy(p.K2),
+                                         refine="magsac", model=exported)
+    _, m = bclfilter.find_essential_bcl(p.kp1, p.kp2, p.K1, cameraMatrix2=p.K2, model=model)
+    np.testing.assert_array_equal(out["inliers"].numpy(), m[:, 0] > 0)
+
+
+def test_export_arguments_and_foreign_files(tmp_path, model):
+    with pytest.raises(ValueError, match="format"):
+        export_model(tmp_path / "a", format="tflite", model=model)
+    with pytest.raises(ValueError, match="precision"):
+        export_model(tmp_path / "a", format="torchscript", model=model, precision="int8")
+    with pytest.raises(ValueError, match="opset"):
+        export_model(tmp_path / "a", format="onnx", model=model, opset=13)
+    foreign = tmp_path / "foreign.pt"
+    torch.jit.save(torch.jit.script(torch.nn.Linear(2, 2)), str(foreign))
+    with pytest.raises(ValueError, match="no bclfilter export metadata"):
+        load_exported(foreign)
+    with pytest.raises(FileNotFoundError):
+        load_exported(tmp_path / "missing.onnx")
+
+
+def test_version_flag(capsys):
+    from bclfilter.cli import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["--version"])
+    assert exc.value.code == 0
+    assert capsys.readouterr().out.strip() == f"bclfilter {bclfilter.__version__}"
+
+
+def test_typed_call_forms_and_top_level_names():
+    import typing
+    from pathlib import Path
+
+    if hasattr(typing, "get_overloads"):  # Python >= 3.11
+        forms = typing.get_overloads(bclfilter.find_essential_bcl)
+        names = {tuple(f.__code__.co_varnames[2:4]) for f in forms}
+        assert names == {("cameraMatrix", "method"), ("focal", "pp"),
+                         ("cameraMatrix1", "distCoeffs1"), ("cameraMatrix1", "cameraMatrix2")}
+        assert len(forms) == 8  # each with return_info False / True
+    assert (Path(bclfilter.__file__).parent / "py.typed").is_file()
+    for name in ("BCLFilterWarning", "find_essential_torch", "load_exported", "export_model",
+                 "estimate_relative_pose"):
+        assert name in bclfilter.__all__ and hasattr(bclfilter, name)
+    assert issubclass(bclfilter.BCLFilterWarning, UserWarning)
