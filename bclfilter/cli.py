@@ -422,6 +422,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     sub.add_parser("bench", add_help=False,
                    help="benchmark (bclfilter.bench); 'bclfilter bench --help' for its options")
+    sub.add_parser("colmap", add_help=False, help="COLMAP verification / reconstruction "
+                   "(bclfilter.colmap); 'bclfilter colmap --help'")
     return parser
 
 
@@ -429,6 +431,9 @@ def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] == "bench":
         return _bench(argv[1:])
+    if argv and argv[0] == "colmap":  # SfM (bclfilter.colmap, needs the colmap extra)
+        from .colmap.cli import main as colmap_main
+        return colmap_main(argv[1:])
     args = build_parser().parse_args(argv)
     return args.func(args)
 
