@@ -132,7 +132,8 @@ def main(argv=None) -> int:
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1, default=float))
     if args.out_md:
-        Path(args.out_md).write_text(f"`python benchmarks/colmap_eval.py {' '.join(argv or sys.argv[1:])}`\n\n{md}\n")
+        cmd = f"python benchmarks/colmap_eval.py {' '.join(argv or sys.argv[1:])}"
+        Path(args.out_md).write_text(f"`{cmd}`\n\n{md}\n")
     return 0
 
 
