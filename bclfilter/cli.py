@@ -568,6 +568,8 @@ def build_parser() -> argparse.ArgumentParser:
     exp.set_defaults(func=_export)
     parser.add_argument("--version", action="version",
                         version=f"bclfilter {_version()}")
+    sub.add_parser("colmap", add_help=False, help="COLMAP verification / reconstruction "
+                   "(bclfilter.colmap); 'bclfilter colmap --help'")
     return parser
 
 
@@ -608,6 +610,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if argv and argv[0] == "bench":
             return _bench(argv[1:])
+        if argv and argv[0] == "colmap":  # SfM (bclfilter.colmap, needs the colmap extra)
+            from .colmap.cli import main as colmap_main
+            return colmap_main(argv[1:])
         args = build_parser().parse_args(argv)
         if args.func is _demo:
             _check_args(args)
