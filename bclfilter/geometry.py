@@ -13,6 +13,7 @@ naming the expected and the actual shape.
 
 from __future__ import annotations
 
+import math
 from typing import Union
 
 import cv2
@@ -178,7 +179,8 @@ def normalize_correspondences(
 # ----------------------------------------------------------------------------------------------
 
 
-def weighted_eight_point(x: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+def weighted_eight_point(x: torch.Tensor, weights: torch.Tensor, *,
+                         conditioned: bool = False) -> torch.Tensor:
     """Weighted eight-point essential matrix, in the official BCLNet formulation.
 
     Design-matrix rows ``[x2*x1, x2*y1, x2, y2*x1, y2*y1, y2, x1, y1, 1]``;
@@ -190,6 +192,11 @@ def weighted_eight_point(x: torch.Tensor, weights: torch.Tensor) -> torch.Tensor
     Args:
         x: ``(B, N, 4)`` normalised correspondences ``[x1 y1 x2 y2]``.
         weights: ``(B, N)`` weights, used as given.
+        conditioned: first move each image's points to their weighted centroid and scale them
+            to a weighted mean distance of sqrt(2) (Hartley's normalisation, with the eight-point
+            weights), solve there, and map E back (``E = T2^T E' T1``). Not in the official
+            network; it lowers the design matrix's condition number about tenfold on real
+            pairs (docs/failure_analysis.md, section 4). ``False`` is the official formulation.
 
     Returns:
         ``(B, 3, 3)`` unit-Frobenius-norm ``E`` with ``x2^T E x1 ~ 0``.
@@ -200,6 +207,9 @@ def weighted_eight_point(x: torch.Tensor, weights: torch.Tensor) -> torch.Tensor
         raise ValueError(_shape_msg("weights", f"(B, N) = {tuple(x.shape[:2])}", weights.shape))
     # Hand-written: a checkpoint of the official network is verified against exactly this
     # formulation; kornia's find_essential (five-point / differently built system) is not it.
+    if conditioned:
+        T1, T2 = _weighted_hartley(x[..., :2], weights), _weighted_hartley(x[..., 2:], weights)
+        x = torch.cat([_affine(x[..., :2], T1), _affine(x[..., 2:], T2)], dim=-1)
     x1, y1, x2, y2 = x.unbind(dim=-1)
     X = torch.stack(
         [x2 * x1, x2 * y1, x2, y2 * x1, y2 * y1, y2, x1, y1, torch.ones_like(x1)], dim=-1
@@ -207,8 +217,29 @@ def weighted_eight_point(x: torch.Tensor, weights: torch.Tensor) -> torch.Tensor
     M = X.transpose(1, 2) @ (weights.unsqueeze(-1) * X)  # (B, 9, 9)
     _, vecs = torch.linalg.eigh(M)  # ascending eigenvalues
     e = vecs[..., 0]  # (B, 9)
-    e = e / torch.linalg.norm(e, dim=-1, keepdim=True)
-    return e.reshape(x.shape[0], 3, 3)
+    e = e.reshape(x.shape[0], 3, 3)
+    if conditioned:
+        e = T2.transpose(1, 2) @ e @ T1
+    return e / torch.linalg.norm(e.flatten(1), dim=-1).view(-1, 1, 1)
+
+
+def _weighted_hartley(p: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+    """``(B, 3, 3)`` similarity taking ``p (B, N, 2)`` to weighted centroid 0 and weighted mean
+    distance sqrt(2). Hand-written: kornia's ``normalize_points`` has no per-point weights."""
+    w = weights / (weights.sum(dim=1, keepdim=True) + 1e-12)
+    c = (w.unsqueeze(-1) * p).sum(dim=1)                                   # (B, 2)
+    d = (w * torch.linalg.norm(p - c.unsqueeze(1), dim=-1)).sum(dim=1)    # (B,)
+    s = math.sqrt(2.0) / (d + 1e-12)
+    T = torch.zeros(p.shape[0], 3, 3, dtype=p.dtype, device=p.device)
+    T[:, 0, 0] = T[:, 1, 1] = s
+    T[:, :2, 2] = -s.unsqueeze(-1) * c
+    T[:, 2, 2] = 1.0
+    return T
+
+
+def _affine(p: torch.Tensor, T: torch.Tensor) -> torch.Tensor:
+    """``p (B, N, 2)`` mapped by the affine ``T (B, 3, 3)``."""
+    return p @ T[:, :2, :2].transpose(1, 2) + T[:, :2, 2].unsqueeze(1)
 
 
 def symmetric_epipolar_distance(

@@ -489,3 +489,32 @@ def test_gradcheck_weighted_eight_point():
         return e[:, :, None] * e[:, None, :]
 
     assert torch.autograd.gradcheck(f, (x, w))
+
+
+def test_conditioned_eight_point_recovers_true_E_and_beats_official_on_narrow_fov():
+    """Hartley-conditioned weighted eight-point: exact on noiseless points, and on noisy
+    narrow-FOV points closer to the true E than the official formulation with the same weights."""
+    from bclfilter.geometry import essential_from_pose, weighted_eight_point
+
+    g = torch.Generator().manual_seed(3)
+    R = torch.tensor(cv2.Rodrigues(np.array([0.05, -0.2, 0.03]))[0], dtype=torch.float64)
+    t = torch.tensor([0.9, 0.1, 0.3], dtype=torch.float64)
+    E_true = essential_from_pose(R[None], t[None])[0]
+    E_true = E_true / E_true.norm()
+    X = torch.cat([torch.rand(300, 2, generator=g, dtype=torch.float64) * 2 - 1,
+                   torch.rand(300, 1, generator=g, dtype=torch.float64) * 4 + 4], dim=1)
+    X = X * torch.tensor([0.3, 0.3, 1.0], dtype=torch.float64)   # ~ 17 deg field of view
+    x1 = X[:, :2] / X[:, 2:]
+    Xc = X @ R.T + t
+    x2 = Xc[:, :2] / Xc[:, 2:]
+    x = torch.cat([x1, x2], dim=1)[None]
+    w = torch.full((1, 300), 1.0 / 300, dtype=torch.float64)
+
+    def err(E):
+        E = E[0] / E[0].norm()
+        return min((E - E_true).norm().item(), (E + E_true).norm().item())
+
+    assert err(weighted_eight_point(x, w, conditioned=True)) < 1e-8
+    noisy = x + torch.randn(x.shape, generator=g, dtype=torch.float64) * 1e-3
+    assert err(weighted_eight_point(noisy, w, conditioned=True)) < \
+        err(weighted_eight_point(noisy, w)) * 0.8

@@ -154,6 +154,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--batch", type=int, default=8)
     p.add_argument("--n", type=int, default=1000, help="correspondences per pair")
     p.add_argument("--clusters", type=int, default=150)
+    p.add_argument("--eight-point", choices=("official", "conditioned"), default="official",
+                   help="the network's eight-point (BCLNetConfig.eight_point); 'conditioned' "
+                        "adds Hartley's weighted normalisation (docs/failure_analysis.md)")
     p.add_argument("--lr", type=float, default=1e-3)
     p.add_argument("--lr-final", type=float, default=0.05, help="final lr as a fraction")
     p.add_argument("--warmup", type=int, default=200)
@@ -286,7 +289,7 @@ def train(args: argparse.Namespace) -> dict:
     args.out.mkdir(parents=True, exist_ok=True)
     ckpt = torch.load(args.resume, map_location="cpu", weights_only=True) if args.resume else None
     config = BCLNetConfig.from_dict(ckpt["config"]) if ckpt else \
-        BCLNetConfig(clusters=args.clusters)
+        BCLNetConfig(clusters=args.clusters, eight_point=args.eight_point)
     torch.manual_seed(args.seed)  # the initial weights follow --seed (a resume restores its state)
     model = BCLNet(config).to(device).train()
     if args.init and not ckpt:

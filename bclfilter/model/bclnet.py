@@ -147,7 +147,8 @@ class BCLNet(nn.Module):
         with float32_region(x.device):
             w = torch.exp(weight_logit) * torch.sigmoid(mask_logit)
             w = w / (w.sum(dim=-1, keepdim=True) + 1e-5)
-            e_hat = weighted_eight_point(x2, w)
+            e_hat = weighted_eight_point(
+                x2, w, conditioned=self.config.eight_point == "conditioned")
             residuals = symmetric_epipolar_distance(x, e_hat)
             th = self.config.inlier_threshold
             scores = th / (th + residuals)

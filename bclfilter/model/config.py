@@ -15,6 +15,9 @@ LIMITS = {"channels": 1024, "clusters": 4096, "knn": 128, "groups": 128, "heads"
           "reduction": 1024}
 
 
+EIGHT_POINTS = ("official", "conditioned")
+
+
 def _check_ranges(cfg) -> None:
     """Types and ranges of every field (ValueError / TypeError naming the field)."""
     def whole(name, v):
@@ -64,6 +67,10 @@ class BCLNetConfig:
         reduction: channel reduction r of the BCR global branch (4).
         inlier_threshold: symmetric epipolar distance (normalised coordinates) below which the
             full-size verification calls a correspondence an inlier (1e-4).
+        eight_point: ``"official"`` (the paper's weighted eight-point on raw normalised
+            coordinates; official checkpoints) or ``"conditioned"`` (the same with Hartley's
+            weighted normalisation per image first: ``geometry.weighted_eight_point(...,
+            conditioned=True)``). It has no parameters, so either loads any state dict.
     """
 
     channels: int = 128
@@ -74,9 +81,13 @@ class BCLNetConfig:
     heads: int = 4
     reduction: int = 4
     inlier_threshold: float = 1e-4
+    eight_point: str = "official"
 
     def __post_init__(self) -> None:
-        _check_ranges(self)  # before anything is built from these numbers
+        _check_ranges(self)
+        if self.eight_point not in EIGHT_POINTS:
+            raise ValueError(f"BCLNetConfig.eight_point must be one of {EIGHT_POINTS}, got "
+                             f"{self.eight_point!r}")  # before anything is built from these numbers
         object.__setattr__(self, "knn", tuple(int(k) for k in self.knn))
         object.__setattr__(self, "groups", tuple(int(g) for g in self.groups))
         if len(self.knn) != 2 or len(self.groups) != 2:

@@ -35,3 +35,12 @@ def test_round_trip_dict():
 def test_min_correspondences():
     # 32 -> 16 kept (>= k1 = 6) -> 8 kept (the eight-point needs 8); 31 -> 15 -> 7 is too few.
     assert BCLNetConfig().min_correspondences == 32
+
+
+def test_eight_point_choice_is_checked_and_round_trips():
+    from bclfilter.model import BCLNetConfig
+    with pytest.raises(ValueError, match="eight_point"):
+        BCLNetConfig(eight_point="hartley")
+    cfg = BCLNetConfig(eight_point="conditioned")
+    assert BCLNetConfig.from_dict(cfg.to_dict()) == cfg
+    assert BCLNetConfig().eight_point == "official"   # official checkpoints keep theirs
