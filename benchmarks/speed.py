@@ -393,6 +393,44 @@ def run_guard(suites: list[str], limit: int, precisions: tuple[str, ...] = ("bf1
     return md, doc
 
 
+def knn_bf16_check(n: int = 2000, pairs: int = 2, weights: str | None = None
+                   ) -> tuple[str, dict[str, Any]]:
+    """Would a bfloat16 distance product with a float32 re-rank of a short candidate list keep
+    the k-NN graphs? For the inputs of all 16 grouped graph convolutions of the shipped model
+    on ``pairs`` synthetic pairs of N points (fp32 forward): the rows whose exact k nearest
+    neighbours are NOT all among the top ``m * k`` of the bfloat16 distances (m = 1..4); an
+    exact re-rank of that list would give the float32 graph only where this is 0."""
+    import torch
+
+    from bclfilter.data.synthetic import SyntheticConfig, generate_pairs
+    from bclfilter.model.graph_conv import GroupedGraphConv, knn_indices_chunked
+    from bclfilter.weights import load_model
+    model = load_model(weights).set_precision("fp32")
+    feats = []
+    hooks = [m.register_forward_pre_hook(lambda mod, a: feats.append((a[0].detach(), mod.k)))
+             for m in model.modules() if isinstance(m, GroupedGraphConv)]
+    with torch.no_grad():
+        for r in generate_pairs(7, pairs, SyntheticConfig.from_dict({"n_points": n})):
+            model(torch.as_tensor(r.xs, dtype=torch.float32)[None])
+    for h in hooks:
+        h.remove()
+    miss, rows = {m: 0 for m in (1, 2, 3, 4)}, 0
+    for f, k in feats:
+        exact = knn_indices_chunked(f, k)[0]
+        fb = f.bfloat16()
+        approx = torch.bmm(fb.transpose(1, 2), fb)[0].float() * 2 - (f ** 2).sum(1)
+        for m in miss:
+            cand = approx.topk(k * m, dim=-1)[1]
+            inside = (exact.unsqueeze(-1) == cand.unsqueeze(1)).any(-1).all(-1)
+            miss[m] += int((~inside).sum())
+        rows += f.shape[-1]
+    md = (f"## bfloat16 k-NN candidates (shipped weights, {pairs} synthetic pairs, N = {n})\n\n"
+          f"rows (points x graph convolutions): {rows}; rows with a true neighbour outside the "
+          "bf16 top-(m k): " + ", ".join(f"m = {m}: {v} ({v / rows:.1%})" for m, v in miss.items())
+          + "\n")
+    return md, {"rows": rows, "miss": miss}
+
+
 def _measure_matmul(spec: dict[str, Any]) -> dict[str, Any]:
     """``torch.mm`` throughput (GFLOP/s, median) for a square and the model's shapes, float32
     (``matmul``) and bfloat16 (``matmul_bf16``: AMX-BF16 / AVX512-BF16 where the CPU has
@@ -682,6 +720,12 @@ def build_parser() -> argparse.ArgumentParser:
                         "network-only metrics, fp32 vs bf16 vs auto) on these suites, e.g. "
                         "synthetic-v1,rendered-v1")
     p.add_argument("--guard-limit", type=int, default=40, help="pairs per guard suite")
+    p.add_argument("--knn-check", action="store_true",
+                   help="instead of timing (or with --guard): whether bfloat16 k-NN distances "
+                        "with a float32 re-rank would keep the neighbours (knn_bf16_check)")
+    p.add_argument("--only-variants", action="store_true",
+                   help="time only the matmul rates and the side-by-side variants (no FLOP "
+                        "count, no reference/fast table)")
     p.add_argument("--impls", default=",".join(IMPLS),
                    help="implementations of the main table (default %(default)s)")
     p.add_argument("--variants", default=",".join(VARIANTS),
@@ -722,7 +766,8 @@ def _resolve(args: argparse.Namespace) -> dict[str, Any]:
                timeout_s=args.timeout_s, quick=args.quick,
                variants=[v for v in args.variants.split(",") if v.strip()],
                variant_sizes=_parse_ints(args.variant_sizes, "--variant-sizes"),
-               impls=[v for v in args.impls.split(",") if v.strip()])
+               impls=[v for v in args.impls.split(",") if v.strip()],
+               only_variants=args.only_variants)
     if not set(cfg["impls"]) <= set(IMPLS) or not cfg["impls"]:
         raise SystemExit(f"speed.py: --impls must be a subset of {IMPLS}, got {args.impls!r}")
     unknown = sorted(set(cfg["variants"]) - set(VARIANTS))
@@ -759,6 +804,8 @@ def _plan(cfg: dict[str, Any]) -> tuple[list[dict[str, Any]], list[dict[str, Any
                for n in cfg["sizes"]]
     if cfg["train"]:
         configs += [("train", cfg["train"][0], cfg["train"][1], t) for t in cfg["threads"]]
+    if cfg.get("only_variants"):
+        specs, configs = specs[1:], []
     for mode, n, b, t in configs:
         for impl in cfg.get("impls", IMPLS):
             est = estimate_memory(impl, mode, n, b)
@@ -969,7 +1016,8 @@ def _report(cfg: dict[str, Any], specs: list[dict[str, Any]], skipped: list[dict
                      f"{lim * 1e3:.2f}" if lim else "-", ratio, _fmt_rss(ref), _fmt_rss(fast)])
         json_rows.append(dict(mode=mode, n=n, b=b, threads=t, reference=ref, fast=fast,
                               limit_ms=lim * 1e3 if lim else None))
-    lines += ["", *_table(header, rows)]
+    if rows:
+        lines += ["", *_table(header, rows)]
 
     # Precision / compile variants of the fast path, side by side.
     vspecs = [sp for sp in specs if sp["kind"] == "variants"]
@@ -1058,8 +1106,12 @@ def main(argv: list[str] | None = None) -> int:
         return _child_main(args.child)
     cfg = _resolve(args)
     import torch
-    if args.guard:
-        md, doc = run_guard([v for v in args.guard.split(",") if v.strip()], args.guard_limit)
+    if args.guard or args.knn_check:
+        md, doc = run_guard([v for v in args.guard.split(",") if v.strip()],
+                            args.guard_limit) if args.guard else ("", {})
+        if args.knn_check:
+            knn_md, doc["knn_bf16"] = knn_bf16_check()
+            md += "\n" + knn_md
         md = (f"# BCLNet precision guard\n\n- command: `python benchmarks/speed.py "
               f"{' '.join(argv if argv is not None else sys.argv[1:])}`\n- machine: "
               f"{_cpu_model()}, load average {os.getloadavg()[0]:.1f}\n\n" + md)

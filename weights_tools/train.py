@@ -154,9 +154,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="stop (saving last.pt) after this many seconds")
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--precision", choices=PRECISIONS, default="auto",
-                   help="forward/backward under bfloat16 autocast (bf16), not (fp32), or bf16 "
-                        "where the device has fast bf16 units (auto, default); loss, k-NN, "
-                        "logits and eight-point stay float32")
+                   help="forward/backward under bfloat16 autocast (bf16) or not (fp32); auto "
+                        "(default): bf16 where the device has fast bf16 units and "
+                        "bclfilter.model.precision.AUTO_BF16_TRAINING allows it (currently "
+                        "not: fp32); loss, k-NN, logits and eight-point stay float32")
     p.add_argument("--compile", action=argparse.BooleanOptionalAction, default=None,
                    help="torch.compile the training forward/backward (default: on where "
                         "inductor can run and the run has >= %d iterations: compiling costs "
