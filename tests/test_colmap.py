@@ -15,8 +15,17 @@ from colmap_helpers import build_database, raw_matches, read_rows  # noqa: E402
 
 from bclfilter.cli import main as cli_main  # noqa: E402
 from bclfilter.colmap import (ColmapVerificationWarning, MissingExtraError,  # noqa: E402
-                              read_pairs_file, verify_database)
+                              read_pairs_file)
+from bclfilter.colmap import verify_database as _verify_database  # noqa: E402
 from bclfilter.colmap import verify as verify_mod  # noqa: E402
+
+
+
+def verify_database(*args, **kwargs):
+    # 1 torch thread: 2 threads on an oversubscribed 2-core machine made these tests 20x slower
+    kwargs.setdefault("threads", 1)
+    return _verify_database(*args, **kwargs)
+
 
 CAL = pycolmap.TwoViewGeometryConfiguration.CALIBRATED
 UNCAL = pycolmap.TwoViewGeometryConfiguration.UNCALIBRATED
@@ -38,6 +47,14 @@ def db(template, tmp_path):
 def _names(db_path):
     with pycolmap.Database.open(str(db_path)) as d:
         return {im.image_id: im.name for im in d.read_all_images()}
+
+
+def test_threads_option_leaves_the_callers_setting(db):
+    import torch
+
+    torch.set_num_threads(2)
+    verify_database(db, threads=1, progress=False)
+    assert torch.get_num_threads() == 2
 
 
 def test_round_trip_rows_are_what_colmap_reads(db, monkeypatch):
@@ -163,9 +180,10 @@ def test_missing_extra_names_the_install_command(monkeypatch, db, capsys):
 
 
 def test_cli_verify(db, capsys):
-    assert cli_main(["colmap", "verify", "--database", str(db), "--no-progress"]) == 0
+    assert cli_main(["colmap", "verify", "--database", str(db), "--no-progress",
+                     "--threads", "1"]) == 0
     out = capsys.readouterr().out
     assert '"verified": 6' in out and len(read_rows(db)) == 6
     assert cli_main(["colmap", "verify", "--database", str(db), "--resume",
-                     "--no-progress"]) == 0
+                     "--no-progress", "--threads", "1"]) == 0
     assert '"skipped": 6' in capsys.readouterr().out

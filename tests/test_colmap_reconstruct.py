@@ -41,7 +41,7 @@ def test_cli_reconstruct_small(tmp_path, capsys, verification):
     argv = ["colmap", "reconstruct", str(images), str(out), "--camera-model", "PINHOLE",
             "--camera-params", pinhole_params("fountain-P11"), "--single-camera",
             "--max-num-features", "1024", "--num-threads", "1", "--verification",
-            verification, "--no-progress"]
+            verification, "--no-progress", "--threads", "1"]
     assert cli_main(argv) == 0
     report = json.loads(capsys.readouterr().out)
     assert report["models"][0]["registered_images"] == 3

@@ -18,6 +18,9 @@ def _verify_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--ray-address", default=None,
                    help="join this Ray cluster ('auto', 'ray://HOST:10001') instead")
     p.add_argument("--weights", default=None, help="BCLNet weights (default: shipped)")
+    p.add_argument("--threads", type=int, default=None,
+                   help="torch threads per worker (default: 1 in Ray workers, torch's own "
+                        "in-process)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -63,7 +66,8 @@ def main(argv: list[str]) -> int:
                 args.database, min_inliers=args.min_inliers, pairs=args.pairs,
                 resume=args.resume, workers=args.workers, ray_address=args.ray_address,
                 threshold=args.threshold, uncalibrated=args.uncalibrated, weights=args.weights,
-                batch_pairs=args.batch_pairs, progress=not args.no_progress)
+                batch_pairs=args.batch_pairs, threads=args.threads,
+                progress=not args.no_progress)
             print(json.dumps(summary, indent=1))
             return 0
         from .reconstruct import reconstruct
@@ -75,7 +79,8 @@ def main(argv: list[str]) -> int:
             max_image_size=args.max_image_size, max_num_features=args.max_num_features,
             overlap=args.overlap, min_inliers=args.min_inliers, threshold=args.threshold,
             workers=args.workers, ray_address=args.ray_address, weights=args.weights,
-            num_threads=args.num_threads, seed=args.seed, overwrite=args.overwrite,
+            threads=args.threads, num_threads=args.num_threads, seed=args.seed,
+            overwrite=args.overwrite,
             progress=not args.no_progress)
     except (MissingExtraError, ValueError, TypeError) as exc:
         print(f"bclfilter colmap: {exc}", file=sys.stderr)

@@ -35,7 +35,8 @@ def reconstruct(image_dir: str | os.PathLike, out_dir: str | os.PathLike, *,
                 verification: str = "bclfilter", max_image_size: int = 3200,
                 max_num_features: int = 8192, overlap: int = 10, min_inliers: int = 15,
                 threshold: float = 1.0, workers: int = 0, ray_address: str | None = None,
-                weights=None, num_threads: int = -1, seed: int = 0, overwrite: bool = False,
+                weights=None, threads: int | None = None, num_threads: int = -1,
+                seed: int = 0, overwrite: bool = False,
                 progress: bool = True) -> dict:
     """Reconstruct cameras and points from the photos in ``image_dir`` into ``out_dir``.
 
@@ -53,7 +54,8 @@ def reconstruct(image_dir: str | os.PathLike, out_dir: str | os.PathLike, *,
         matcher: ``"exhaustive"`` or ``"sequential"`` (``overlap`` neighbours per image).
         verification: ``"bclfilter"`` or ``"colmap"`` (COLMAP's own, for comparison).
         max_image_size, max_num_features: SIFT extraction.
-        min_inliers, threshold, workers, ray_address, weights: of ``verify_database``.
+        min_inliers, threshold, workers, ray_address, weights, threads: of
+            ``verify_database``.
         num_threads: COLMAP's threads (-1: all). seed: COLMAP's random seed.
         progress: progress bar of the verification.
 
@@ -123,7 +125,7 @@ def reconstruct(image_dir: str | os.PathLike, out_dir: str | os.PathLike, *,
     if verification == "bclfilter":
         summary = verify_database(db_path, min_inliers=min_inliers, workers=workers,
                                   ray_address=ray_address, threshold=threshold, weights=weights,
-                                  progress=progress)
+                                  threads=threads, progress=progress)
     seconds["verify"] = time.perf_counter() - t
 
     t = time.perf_counter()

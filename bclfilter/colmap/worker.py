@@ -118,7 +118,16 @@ def verify_batch(payload: Sequence[dict], opts: dict, batch_index: int = -1) -> 
     if opts.get("threads"):
         import torch
 
+        previous = torch.get_num_threads()
         torch.set_num_threads(int(opts["threads"]))
+        try:
+            return _verify_batch(payload, opts)
+        finally:  # in-process, the caller's setting stays as it was
+            torch.set_num_threads(previous)
+    return _verify_batch(payload, opts)
+
+
+def _verify_batch(payload: Sequence[dict], opts: dict) -> list[dict]:
     results: list[dict | None] = [None] * len(payload)
     net_idx = []
     for i, p in enumerate(payload):
