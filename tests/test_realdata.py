@@ -339,5 +339,7 @@ def test_loader_reproduces_shared_poselib_baseline():
         e_R, e_t = pose_error_deg(np.array(pose.R), np.array(pose.t), p.R, p.t)
         recs.append({"err_R": float(e_R), "err_t": float(e_t)})
     res = summarize(recs)
-    assert 100 * res["mAP5"] > 88.0
-    assert np.median([max(r["err_R"], r["err_t"]) for r in recs]) < 0.5
+    med = float(np.median([max(r["err_R"], r["err_t"]) for r in recs]))
+    print(f"PoseLib defaults, plain NN, gaps 2-4: mAP5 {100 * res['mAP5']:.1f}, median {med:.2f}")
+    assert 100 * res["mAP5"] > 88.0  # measured 95.0
+    assert med < 0.5  # measured 0.25
