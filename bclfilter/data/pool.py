@@ -31,11 +31,13 @@ or from ``weights_tools.train --data v2 --pool-dir DIR --pool-workers 1``.
 from __future__ import annotations
 
 import argparse
+import ast
 import hashlib
 import inspect
 import json
 import multiprocessing as mp
 import os
+import textwrap
 import time
 from pathlib import Path
 
@@ -64,8 +66,20 @@ def _variant_config(rng: np.random.Generator, variant: str):
                         scene_mix=(0.35, 0.25, 0.15, 0.25))
 
 
+def _code_digest(source: str) -> bytes:
+    """Digest of the code in ``source``, blind to comments, docstrings and layout."""
+    tree = ast.parse(textwrap.dedent(source))
+    for node in ast.walk(tree):
+        body = getattr(node, "body", None)
+        if isinstance(body, list) and body and isinstance(body[0], ast.Expr) and \
+                isinstance(body[0].value, ast.Constant) and isinstance(body[0].value.value, str):
+            node.body = body[1:] or [ast.Pass()]
+    return hashlib.sha256(ast.dump(tree).encode()).digest()
+
+
 def pool_key(variant: str) -> str:
-    """Hash of the variant, the generators' source, the textures and the OpenCV version."""
+    """Hash of the variant, the generators' code (not their comments or docstrings), the
+    textures and the OpenCV version."""
     import cv2
 
     from . import rendered, synthetic
@@ -74,8 +88,8 @@ def pool_key(variant: str) -> str:
     h = hashlib.sha256(json.dumps({"variant": variant, "opencv": cv2.__version__,
                                    "format": 1}).encode())
     for mod in (rendered, synthetic):
-        h.update(inspect.getsource(mod).encode())
-    h.update(inspect.getsource(_variant_config).encode())
+        h.update(_code_digest(inspect.getsource(mod)))
+    h.update(_code_digest(inspect.getsource(_variant_config)))
     for p in sorted(texture_dir().glob("*.jpg")):
         h.update(hashlib.sha256(p.read_bytes()).digest())
     return h.hexdigest()[:16]

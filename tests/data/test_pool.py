@@ -106,3 +106,13 @@ def test_two_workers_write_the_same_shards(tmp_path, tiny_pool):
     a.refresh(), b.refresh()
     for k in range(4):
         np.testing.assert_array_equal(a.get(k)["xs"], b.get(k)["xs"])
+
+
+def test_pool_key_ignores_docstrings_and_comments_only():
+    from bclfilter.data.pool import _code_digest
+
+    a = 'def f(x):\n    """Doc."""\n    return x + 1\n'
+    b = 'def f(x):\n    # a comment\n    """Another doc,\n    longer."""\n    return x + 1\n'
+    c = 'def f(x):\n    """Doc."""\n    return x + 2\n'
+    assert _code_digest(a) == _code_digest(b)
+    assert _code_digest(a) != _code_digest(c)
