@@ -28,7 +28,8 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["adalam_mask", "keypoint_frames", "pseudo_ratio_scores"]
+__all__ = ["adalam_mask", "image_size_from_K", "keypoint_frames", "keypoint_prior",
+           "match_scores", "pseudo_ratio_scores"]
 
 
 def keypoint_frames(kps) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -127,13 +128,25 @@ def match_scores(matches) -> tuple[np.ndarray, str]:
     return pseudo_ratio_scores(d), "pseudo-ratio"
 
 
-def keypoint_prior(kp1, kp2, matches, pairs: np.ndarray) -> tuple[np.ndarray, str] | None:
+def image_size_from_K(K: np.ndarray) -> tuple[float, float]:
+    """``(h, w)`` of an image whose principal point is its centre (OpenCV's pixel-centre
+    convention): ``(2 cy + 1, 2 cx + 1)``. AdaLAM's neighbourhood radius scales with the image
+    area; ``filter_matches`` gets no image size, and the keypoints' extent (kornia's default)
+    underestimates it: Strecha gaps 5-6, plain NN, AdaLAM prefilter mAP5 92.0 with the true
+    size, 88.0 with the extent (``benchmarks/estimation_experiments.py``)."""
+    K = np.asarray(K, np.float64)
+    return 2.0 * K[1, 2] + 1.0, 2.0 * K[0, 2] + 1.0
+
+
+def keypoint_prior(kp1, kp2, matches, pairs: np.ndarray, hw1=None, hw2=None
+                   ) -> tuple[np.ndarray, str] | None:
     """AdaLAM's mask over the matches when both keypoint lists are ``cv2.KeyPoint``s and the
     matches are ``DMatch``es (so scales, orientations and distances exist), else ``None``.
 
     Args:
         kp1, kp2: what the caller passed. matches: the caller's matches.
         pairs: ``(M, 2)`` index pairs as ``bclfilter.api`` parsed them.
+        hw1, hw2: image sizes ``(h, w)`` (e.g. :func:`image_size_from_K`), or ``None``.
     Returns:
         ``(mask (M,) bool, how)`` with ``how`` naming the score kind, or ``None``.
     """
@@ -149,4 +162,5 @@ def keypoint_prior(kp1, kp2, matches, pairs: np.ndarray) -> tuple[np.ndarray, st
     scores, kind = match_scores(matches)
     if len(scores) != len(pairs):
         return None
-    return adalam_mask(xy1, xy2, pairs, s1, s2, a1, a2, scores=scores), f"AdaLAM ({kind})"
+    return (adalam_mask(xy1, xy2, pairs, s1, s2, a1, a2, scores=scores, hw1=hw1, hw2=hw2),
+            f"AdaLAM ({kind})")

@@ -55,7 +55,8 @@ import cv2
 import numpy as np
 import torch
 
-from .adalam import keypoint_prior
+from .adalam import image_size_from_K, keypoint_prior
+from .geometry import normalize_keypoints
 from .model import BCLNet
 from .pipeline import (CANDIDATES, DEFAULT_BACKEND, PipelineResult, PixelFrameBackend,
                        estimate_normalized_batch)
@@ -189,8 +190,9 @@ def _normalise(points: np.ndarray, K: np.ndarray, dist: np.ndarray | None) -> np
     if dist is not None:
         return cv2.undistortPoints(np.ascontiguousarray(points).reshape(-1, 1, 2), K,
                                    dist).reshape(-1, 2).astype(np.float64)
-    h = np.concatenate([points, np.ones((len(points), 1))], axis=1)
-    return np.linalg.solve(K, h.T).T[:, :2]
+    # the one normalisation of the package (bclfilter.geometry), in float64
+    return normalize_keypoints(torch.from_numpy(np.ascontiguousarray(points, np.float64)),
+                               torch.from_numpy(np.asarray(K, np.float64))).numpy()
 
 
 def _mean_focal(K1: np.ndarray, K2: np.ndarray) -> float:
@@ -513,7 +515,10 @@ class BCLFilter:
             if len(pairs) >= 5:
                 slots.append(len(prepared))
                 # cv2.KeyPoint frames + DMatch distances: AdaLAM's local affine check as a prior
-                prep["prior"] = keypoint_prior(kp1, kp2, matches, pairs)
+                Ka = _camera("K1", K1)
+                Kb = Ka if K2 is None else _camera("K2", K2)
+                prep["prior"] = keypoint_prior(kp1, kp2, matches, pairs, image_size_from_K(Ka),
+                                               image_size_from_K(Kb))
                 prepared.append(prep)
             else:
                 slots.append(None)

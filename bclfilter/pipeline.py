@@ -84,7 +84,11 @@ TOP_MIN = 400
 DEFAULT_BACKEND = "POSELIB"
 FALLBACK_BACKEND = DEFAULT_BACKEND
 #: Below this N an estimator that would see the kept N/4 sees all points in the network's
-#: order, and a plain run competes with the guided one (measured: see the module docstring).
+#: order, and a plain run competes with the guided one. Measured with
+#: ``benchmarks/small_n.py --pairs 100`` (random easy cases, N 32-99, v1 weights): share of
+#: rotation errors > 5 deg with method=cv2.RANSAC on the kept N/4: 26.2 % (N 32-63) / 24.1 %
+#: (N 64-99); on all points in order: 7.1 / 6.9 %; cv2.findEssentialMat RANSAC alone: 9.5 /
+#: 6.9 %; the default path 4.8 / 0.0 % (USAC_MAGSAC alone 4.8 / 0.0 %).
 SMALL_N = 100
 #: PoseLib's iteration bound in the pipeline: ``max(max_iters, POSELIB_MAX_ITERS)`` (its
 #: dynamic stopping rule ends most runs far earlier; OpenCV's default 1000 is too few for
@@ -167,9 +171,7 @@ def verify(E: np.ndarray, x1n: np.ndarray, x2n: np.ndarray, threshold: float) ->
     Returns:
         ``(N,)`` bool: squared Sampson distance ``<= threshold ** 2``.
     """
-    x = torch.from_numpy(np.concatenate([x1n, x2n], axis=1).astype(np.float64))[None]
-    d = sampson_distance(x, torch.from_numpy(np.asarray(E, dtype=np.float64))[None])[0]
-    return (d <= float(threshold) ** 2).numpy()
+    return _sampson_np(E, x1n, x2n) <= float(threshold) ** 2
 
 
 class PixelFrameBackend(OpenCVBackend):
@@ -466,10 +468,8 @@ def _finish(x1n, x2n, threshold, e_hat, scores, kept, network_ms, refine, focal,
         return _fallback(x1n, x2n, threshold, f"degenerate {name} result: {why}", prob=prob,
                          max_iters=max_iters, focal=focal, probabilities=probabilities,
                          kept=kept, timings=timings, backend=backend)
-    res = PipelineResult(E, inliers, probabilities, kept, cand, name, None, timings,
-                         R=model.R, t=model.t)
-    res.selection = selection
-    return res
+    return PipelineResult(E, inliers, probabilities, kept, cand, name, None, timings,
+                          R=model.R, t=model.t, selection=selection)
 
 
 def _model_device(model: BCLNet, device) -> torch.device:

@@ -75,6 +75,12 @@ def run_variant(v, p, o):
     be = PoseLibBackend()
     if kind.startswith("kp-"):
         keep = S.adalam_idx(p, o["q"])
+        if kind.endswith("-nohw"):  # as filter_matches: image size from the keypoints' extent
+            from bclfilter.adalam import adalam_mask
+
+            keep = adalam_mask(p["fi"][0], p["fj"][0], o["q"], p["fi"][1], p["fj"][1],
+                               p["fi"][2], p["fj"][2], scores=S._scores(p))
+            kind = kind[: -len("-nohw")]
         models = []
         if kind in ("kp-prefilter", "kp-second"):
             sel = np.flatnonzero(keep)

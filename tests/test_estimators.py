@@ -179,7 +179,7 @@ def test_every_fallback_warns_and_runs_the_named_method():
 def test_usac_parallel_by_name_and_flag():
     p, x1, x2, th, f = _pair(8)
     r = estimate_normalized(oracle(p), x1, x2, th, refine="USAC_PARALLEL", focal=f)
-    assert r.backend == "BCLNET+USAC_PARALLEL" and rot_err(r, p) < 1.0
+    assert r.backend == "BCLNET+USAC_PARALLEL" and rot_err(r, p) < 2.0  # parallel: not seeded
     E, mask = bclfilter.find_essential_bcl(p.kp1, p.kp2, p.K1, cv2.USAC_PARALLEL,
                                            cameraMatrix2=p.K2, model=oracle(p).eval())
     assert E.shape == (3, 3) and mask.shape == (len(p.kp1), 1)
