@@ -2,7 +2,8 @@
 
 No network matcher here (nothing is downloaded): a generated pair (bclfilter.data.synthetic)
 supplies keypoints with a ground truth, laid out as LightGlue returns them (before its
-``rbd``, remove-batch-dimension, helper): ``keypoints0`` (1, N0, 2), ``keypoints1`` (1, N1, 2), ``matches0``
+``rbd``, remove-batch-dimension, helper):
+``keypoints0`` (1, N0, 2), ``keypoints1`` (1, N1, 2), ``matches0``
 (1, N0) with -1 for unmatched, ``matching_scores0`` (1, N0). ``filter_matches`` takes the
 dict and returns the same dict with the rejected matches set to -1; ``matched_keypoints`` +
 ``find_essential_torch`` is the batched torch route.
@@ -31,7 +32,8 @@ matches0 = np.full(n + extra, -1)
 matches0[:n] = np.argsort(perm)
 pred = {"keypoints0": torch.from_numpy(kp0)[None], "keypoints1": torch.from_numpy(kp1)[None],
         "matches0": torch.from_numpy(matches0)[None],
-        "matching_scores0": torch.from_numpy((matches0 >= 0) * rng.uniform(0.5, 1, n + extra))[None]}
+        "matching_scores0": torch.from_numpy((matches0 >= 0)
+                                             * rng.uniform(0.5, 1, n + extra))[None]}
 K1, K2 = pair.K1, pair.K2
 print(f"LightGlue-style dict: keypoints0 {tuple(pred['keypoints0'].shape)}, keypoints1 "
       f"{tuple(pred['keypoints1'].shape)}, matches0 {tuple(pred['matches0'].shape)} "
