@@ -63,15 +63,16 @@ def _drop_batch(name: str, value, ndim_unbatched: int):
         # LightGlue's pruned `matches` / `scores`: a list with one (M, 2) / (M,) per pair
         if len(value) != 1:
             raise ValueError(f"{name} holds {len(value)} pairs; filter_matches takes one pair "
-                             f"(use filter_matches_batch, or find_essential_torch with "
-                             f"matched_keypoints for batches)")
+                             f"(split it into one dict per pair for filter_matches_batch, or "
+                             f"use find_essential_torch with matched_keypoints)")
         return value[0], "list"
     shape = tuple(getattr(value, "shape", ()))
     if len(shape) == ndim_unbatched + 1:
         if shape[0] != 1:
             raise ValueError(f"{name} has a batch of {shape[0]} pairs {shape}; filter_matches "
-                             f"takes one pair (use filter_matches_batch, or "
-                             f"find_essential_torch with matched_keypoints for batches)")
+                             f"takes one pair (split it into one dict per pair for "
+                             f"filter_matches_batch, or use find_essential_torch with "
+                             f"matched_keypoints)")
         return value[0], "batched"
     if len(shape) != ndim_unbatched:
         raise ValueError(f"{name} must have {ndim_unbatched} dims (or {ndim_unbatched + 1} "
