@@ -15,20 +15,32 @@ Decisions (the OpenCV documentation is silent on a learned filter, so these are 
   two-camera overload). A point is an inlier iff its squared Sampson distance in normalised
   coordinates is ``<= (threshold / f) ** 2``, over ALL input points, whichever estimator
   produced ``E`` (see ``bclfilter.pipeline``).
-* ``method`` picks the robust estimator that runs after the network, on the ``N/4`` points
-  the network keeps: ``cv2.USAC_MAGSAC`` (default), ``cv2.RANSAC``, ``cv2.LMEDS``, the other
-  ``cv2.USAC_*`` flags; ``cv2.USAC_PROSAC`` samples all points in the order of BCLNet's
-  inlier probabilities. OpenCV estimators run in a pixel-scaled frame (``f * x``, ``K =
-  diag(f, f, 1)``), where OpenCV 5's USAC behaves as on pixel input. ``refine=None`` is the
-  paper's network-only path (E from the network's weighted eight-point); ``refine="poselib"``
-  etc. names a backend directly and must agree with ``method`` if both are given.
-* Without trained weights (none shipped, ``$BCLFILTER_WEIGHTS`` unset) every call warns once
-  and falls back to USAC_MAGSAC on all points; ``info["fallback"]`` says why. The same
-  fallback covers fewer than ``model.config.min_correspondences`` (32) points and a
+* ``method`` keeps OpenCV's meaning when named: ``cv2.RANSAC``, ``cv2.LMEDS``, the
+  ``cv2.USAC_*`` flags (``USAC_PARALLEL`` too) run that estimator on the network-guided
+  candidates (the ``N/4`` points the network keeps; all points in the network's order for
+  ``cv2.USAC_PROSAC`` and for small ``N``), then the final refit on all points. OpenCV
+  estimators run in a pixel-scaled frame (``f * x``, ``K = diag(f, f, 1)``), where OpenCV 5's
+  USAC behaves as on pixel input. Not naming a method gets the measured best default: PoseLib's
+  LO-RANSAC on the network's best-ranked points, the refit on all points, and a plain PoseLib
+  run competing where the ranking looks uninformative (``bclfilter.pipeline``);
+  ``info["R"]``, ``info["t"]`` hold the pose. ``refine=None`` is the paper's network-only
+  path (E from the network's weighted eight-point); ``refine="poselib"`` etc. names a backend
+  directly and must agree with ``method`` if both are given.
+* ``filter_matches`` with ``cv2.KeyPoint`` lists and ``DMatch`` (or ``knnMatch``) matches also
+  uses each keypoint's scale and orientation and the match distances: kornia's AdaLAM
+  (``bclfilter.adalam``) prefilters the matches the estimator sees; ``info["prior"]`` says so.
+* Without trained weights every call warns and falls back to the named method (PoseLib when
+  none) on all points; ``info["fallback"]`` says why. The same fallback, with the same
+  warning, covers fewer than ``model.config.min_correspondences`` (32) points and a
   degenerate network result.
 * ``E`` is always one ``(3, 3)`` float64 solution (OpenCV may stack several as ``(3k, 3)``),
-  with unit Frobenius norm; ``mask`` is ``(N, 1)`` uint8 of 0/1. If even the fallback finds no
-  model, ``E`` is ``None`` and ``mask`` all zeros (with a warning).
+  projected onto the essential manifold (singular values ``(1, 1, 0) / sqrt 2``, unit
+  Frobenius norm) whichever estimator made it, and ``mask`` (``(N, 1)`` uint8 of 0/1) is the
+  inlier test under that projected ``E``. If even the fallback finds no model, ``E`` is
+  ``None`` and ``mask`` all zeros (with a warning).
+* Degenerate data (one image's inliers at one location or on a line, or all inliers fitting a
+  rotation: the same view twice, pure rotation) gives the result WITH a ``BCLFilterWarning``
+  and ``info["degenerate"]`` saying why (``None`` otherwise): ``E`` is not determined there.
 * Bad input raises ``ValueError`` (shapes, sizes, values) or ``TypeError`` (types), naming
   what was expected and what was given. Fewer than 5 points raise in ``find_essential_bcl``
   (as OpenCV does); ``filter_matches`` returns an empty result for them (a filter that can
@@ -48,10 +60,15 @@ import cv2
 import numpy as np
 import torch
 
+from . import _checks
+from .adalam import keypoint_prior
+from .devices import resolve_device
 from .inputs import is_laf, is_matcher_output, laf_centers, split_matcher_output
 from .model import BCLNet
-from .pipeline import CANDIDATES, PipelineResult, PixelFrameBackend, estimate_normalized_batch
-from .weights import WeightsError, default_weights_path, load_model
+from .model.precision import check_precision
+from .pipeline import (CANDIDATES, DEFAULT_BACKEND, PipelineResult, PixelFrameBackend,
+                       essential_projection, estimate_normalized_batch, verify)
+from .weights import ENV_VAR, WeightsError, default_weights_path, load_model
 
 __all__ = ["BCLFilter", "BCLFilterWarning", "filter_matches", "find_essential_bcl",
            "intrinsics_from_image_size"]
@@ -65,9 +82,10 @@ _METHODS = {
     cv2.RANSAC: "RANSAC", cv2.LMEDS: "LMEDS", cv2.USAC_DEFAULT: "USAC_DEFAULT",
     cv2.USAC_MAGSAC: "USAC_MAGSAC", cv2.USAC_PROSAC: "USAC_PROSAC",
     cv2.USAC_ACCURATE: "USAC_ACCURATE", cv2.USAC_FAST: "USAC_FAST",
+    cv2.USAC_PARALLEL: "USAC_PARALLEL",
 }
 _ALIASES = {"MAGSAC": "USAC_MAGSAC", "PROSAC": "USAC_PROSAC", "USAC": "USAC_DEFAULT",
-            "ACCURATE": "USAC_ACCURATE", "FAST": "USAC_FAST"}
+            "ACCURATE": "USAC_ACCURATE", "FAST": "USAC_FAST", "PARALLEL": "USAC_PARALLEL"}
 _BACKEND_NAMES = (*_METHODS.values(), "POSELIB")
 _DIST_SIZES = (0, 4, 5, 8, 12, 14)
 _UNSET: Any = type("_Unset", (), {"__repr__": lambda self: "<unset>"})()
@@ -89,8 +107,7 @@ def _caller_level() -> int:
 def _numeric_array(name: str, value, expected: str) -> np.ndarray:
     if isinstance(value, (str, bytes)):
         raise TypeError(f"{name} must be {expected} of real numbers, got {type(value).__name__}")
-    if isinstance(value, torch.Tensor):
-        value = value.detach().cpu().numpy()
+    value = _checks.plain_array_input(name, value)
     try:
         arr = np.asarray(value)
     except (ValueError, TypeError) as exc:  # ragged nested lists
@@ -216,7 +233,8 @@ def _resolve_refine(method, refine):
     if hasattr(refine, "estimate"):
         return refine
     if isinstance(refine, str) and refine == "method":
-        return _backend_name(cv2.USAC_MAGSAC if method is _UNSET else method, "method")
+        # no method named: the measured best default (PoseLib in the network's order)
+        return DEFAULT_BACKEND if method is _UNSET else _backend_name(method, "method")
     name = _backend_name(refine, "refine")
     if method is not _UNSET and _backend_name(method, "method") != name:
         raise ValueError(f"method={method!r} ({_backend_name(method, 'method')}) and "
@@ -249,6 +267,9 @@ def intrinsics_from_image_size(width: int, height: int, fov_deg: float | None = 
         if fov >= 180:
             raise ValueError(f"fov_deg must lie in (0, 180), got {fov_deg!r}")
         f = max(w, h) / 2.0 / math.tan(math.radians(fov) / 2.0)
+    if not math.isfinite(f) or not math.isfinite(w * h):
+        raise ValueError(f"width={width!r}, height={height!r}, fov_deg={fov_deg!r} give a "
+                         f"non-finite focal length {f!r}")
     return np.array([[f, 0.0, (w - 1) / 2.0], [0.0, f, (h - 1) / 2.0], [0.0, 0.0, 1.0]])
 
 
@@ -295,6 +316,9 @@ class BCLFilter:
         candidates: which points the refinement sees (``bclfilter.pipeline``): ``"auto"``,
             ``"kept"``, ``"verified"``, ``"union"``, ``"all"``.
         batch_size: most pairs per network forward in ``*_batch`` calls.
+        precision: ``None`` (keep the model's setting; ``"auto"`` for a loaded model),
+            ``"auto"``, ``"bf16"`` or ``"fp32"``: ``BCLNet.set_precision``, applied in place
+            to a given model.
 
     Attributes:
         model: the ``BCLNet`` or ``None``; ``weights``: what was loaded (a path, or a note);
@@ -303,7 +327,9 @@ class BCLFilter:
 
     def __init__(self, model: BCLNet | None = None, *, weights: str | os.PathLike | None = None,
                  device: str | torch.device | None = None, refine="method",
-                 candidates: str = "auto", batch_size: int = 16):
+                 candidates: str = "auto", batch_size: int = 16, precision: str | None = None):
+        if precision is not None:
+            check_precision(precision)
         if candidates not in CANDIDATES:
             raise ValueError(f"candidates must be one of {CANDIDATES}, got {candidates!r}")
         _resolve_refine(_UNSET, refine)
@@ -318,19 +344,28 @@ class BCLFilter:
             if model.training:
                 raise ValueError("model is in training mode (BatchNorm would use batch "
                                  "statistics); call model.eval() first")
+            _checks.finite_model(model)
             if device is not None:
-                model = model.to(device)  # in place, as nn.Module.to does
+                model = model.to(resolve_device(device))  # in place, as nn.Module.to does
+            if precision is not None:
+                model.set_precision(precision)
             self.model, self.weights = model, "given model"
         elif weights is not None:
-            self.model, self.weights = load_model(weights, device=device), str(weights)
+            self.model, self.weights = load_model(weights, device=device,
+                                                  precision=precision or "auto"), str(weights)
         else:
             path = default_weights_path()
             try:
-                self.model, self.weights = load_model(path, device=device), str(path)
+                self.model, self.weights = load_model(path, device=device,
+                                                      precision=precision or "auto"), str(path)
             except WeightsError as exc:
+                # One rule: weights the user named ($BCLFILTER_WEIGHTS) or a shipped file that
+                # is there but bad must load; only an install without the file falls back.
+                if os.environ.get(ENV_VAR) or os.path.lexists(path):
+                    raise
                 self.model, self.weights = None, None
-                self.no_model_reason = (f"no trained BCLNet weights ({exc}); USAC_MAGSAC on all "
-                                        f"points instead")
+                self.no_model_reason = (f"no trained BCLNet weights ({exc}); the named (or "
+                                        f"default PoseLib) estimator on all points instead")
         self.device = next(self.model.parameters()).device if self.model is not None else None
 
     def __repr__(self) -> str:
@@ -339,28 +374,46 @@ class BCLFilter:
 
     # -- core --------------------------------------------------------------------------------
 
-    def _run(self, prepared: list[dict], refine, prob: float, max_iters: int
+    def _run(self, prepared: list[dict], refine, prob: float, max_iters: int, priors=None
              ) -> list[PipelineResult]:
         results = estimate_normalized_batch(
             self.model, [(p["x1n"], p["x2n"]) for p in prepared],
             [p["threshold_n"] for p in prepared], refine=refine, candidates=self.candidates,
             prob=prob, max_iters=max_iters, focals=[p["focal"] for p in prepared],
             batch_size=self.batch_size,
-            no_model_reason=self.no_model_reason)
+            no_model_reason=self.no_model_reason, priors=priors)
         if self.model is None:
             warnings.warn(f"bclfilter: {self.no_model_reason}", BCLFilterWarning,
                           stacklevel=_caller_level())
-        for r in results:
+        for r, p in zip(results, prepared):
+            p["degenerate"] = None
             if r.E is None:
                 warnings.warn(f"bclfilter: no essential matrix found ({r.fallback})",
                               BCLFilterWarning, stacklevel=_caller_level())
+                continue
+            if r.fallback is not None and self.model is not None:
+                warnings.warn(f"bclfilter: fallback to {r.backend} on all points: {r.fallback}",
+                              BCLFilterWarning, stacklevel=_caller_level())
+            # Every returned E is essential (singular values (1, 1, 0) / sqrt 2), whichever
+            # estimator made it; the mask is recomputed so that it agrees with this E.
+            support = r.inliers
+            r.E = essential_projection(r.E)
+            r.inliers = verify(r.E, p["x1n"], p["x2n"], p["threshold_n"])
+            p["degenerate"] = _checks.degeneracy(p["x1n"], p["x2n"], r.inliers,
+                                                 p["threshold_n"], support)
+            if p["degenerate"]:
+                warnings.warn(f"bclfilter: degenerate data, the essential matrix is not "
+                              f"determined: {p['degenerate']}", BCLFilterWarning,
+                              stacklevel=_caller_level())
         return results
 
     def _info(self, r: PipelineResult, prep: dict) -> dict:
-        return {"probabilities": r.probabilities, "kept": r.kept, "candidates": r.candidates,
+        return {"R": r.R, "t": r.t, "selection": r.selection,
+                "probabilities": r.probabilities, "kept": r.kept, "candidates": r.candidates,
                 "num_inliers": r.num_inliers, "backend": r.backend, "fallback": r.fallback,
                 "timings": r.timings, "threshold_normalized": prep["threshold_n"],
-                "focal_mean": prep["focal"], "weights": self.weights}
+                "focal_mean": prep["focal"], "weights": self.weights,
+                "degenerate": prep.get("degenerate")}
 
     @staticmethod
     def _prepare(points1, points2, K1, K2, dist1, dist2, threshold, n_min: int = 5) -> dict:
@@ -370,7 +423,8 @@ class BCLFilter:
         d1, d2 = _dist("distCoeffs1", dist1), _dist("distCoeffs2", dist2)
         thr = _positive("threshold", threshold)
         f = _mean_focal(K1, K2)
-        return {"x1n": _normalise(p1, K1, d1), "x2n": _normalise(p2, K2, d2),
+        return {"x1n": _checks.normalised_points("points1", _normalise(p1, K1, d1)),
+                "x2n": _checks.normalised_points("points2", _normalise(p2, K2, d2)),
                 "threshold_n": thr / f, "focal": f, "n": len(p1)}
 
     @staticmethod
@@ -429,7 +483,7 @@ class BCLFilter:
     def _estimate(self, pairs, distCoeffs1, distCoeffs2, chosen, threshold, prob, maxIters,
                   return_info, _mask=None) -> list:
         prob = _positive("prob", prob, below_one=True)
-        max_iters = _positive("maxIters", maxIters, integer=True)
+        max_iters = _checks.max_iters(maxIters)
         prepared = []
         for i, pair in enumerate(pairs):
             if not isinstance(pair, (tuple, list)) or len(pair) not in (3, 4):
@@ -440,12 +494,7 @@ class BCLFilter:
             K2 = rest[0] if rest else None
             prepared.append(self._prepare(p1, p2, K1, K2, distCoeffs1, distCoeffs2, threshold))
         if _mask is not None:
-            n = prepared[0]["n"]
-            if not isinstance(_mask, np.ndarray):
-                raise TypeError(f"mask must be a numpy array to write into, got "
-                                f"{type(_mask).__name__}")
-            if _mask.size != n:
-                raise ValueError(f"mask must have N = {n} elements, got shape {_mask.shape}")
+            _checks.writable_mask(_mask, prepared[0]["n"])
         results = self._run(prepared, chosen, prob, max_iters)
         out = []
         for r, prep in zip(results, prepared):
@@ -495,7 +544,7 @@ class BCLFilter:
         result per item, equal to the per-pair one."""
         chosen = _resolve_refine(_UNSET, self.refine if refine is _UNSET else refine)
         prob = _positive("prob", prob, below_one=True)
-        max_iters = _positive("maxIters", maxIters, integer=True)
+        max_iters = _checks.max_iters(maxIters)
         parsed, prepared, slots = [], [], []
         for i, item in enumerate(items):
             if isinstance(item, (tuple, list)) and item and is_matcher_output(item[0]) \
@@ -524,10 +573,13 @@ class BCLFilter:
                                  distCoeffs2, threshold, n_min=0)
             if len(pairs) >= 5:
                 slots.append(len(prepared))
+                # cv2.KeyPoint frames + DMatch distances: AdaLAM's local affine check as a prior
+                prep["prior"] = keypoint_prior(kp1, kp2, matches, pairs)
                 prepared.append(prep)
             else:
                 slots.append(None)
-        results = self._run(prepared, chosen, prob, max_iters) if prepared else []
+        priors = [None if p["prior"] is None else p["prior"][0] for p in prepared]
+        results = self._run(prepared, chosen, prob, max_iters, priors) if prepared else []
         out = []
         for (pairs, rebuild), slot in zip(parsed, slots):
             if slot is None:
@@ -536,11 +588,13 @@ class BCLFilter:
                         "fallback": f"fewer than 5 matches ({len(pairs)}): nothing to verify, "
                                     f"nothing kept", "probabilities": np.zeros(len(pairs)),
                         "kept": np.zeros(0, np.int64), "candidates": np.zeros(0, np.int64),
-                        "timings": {}, "weights": self.weights}
+                        "timings": {}, "weights": self.weights, "degenerate": None}
             else:
                 r = results[slot]
                 keep = r.inliers
                 info = {"E": r.E, "mask": keep, **self._info(r, prepared[slot])}
+                prior = prepared[slot]["prior"]
+                info["prior"] = None if prior is None else prior[1]
             kept = rebuild(keep)
             out.append((kept, info) if return_info else kept)
         return out
@@ -563,7 +617,7 @@ def _matches(matches, n1: int, n2: int):
     """Index pairs ``(M, 2)`` of the matches and a function rebuilding the input type from a
     keep mask ``(M,)``."""
     if isinstance(matches, np.ndarray) or isinstance(matches, torch.Tensor):
-        arr = matches.detach().cpu().numpy() if isinstance(matches, torch.Tensor) else matches
+        arr = _checks.plain_array_input("matches", matches)
         if arr.dtype.kind not in "iu":
             raise TypeError(f"match index arrays must be integers, got dtype {arr.dtype}")
         if arr.ndim != 2 or arr.shape[1] != 2:
@@ -645,14 +699,14 @@ def _filter_item(kp1, kp2, matches, K1, K2) -> tuple:
 _DEFAULT_FILTERS: dict[tuple, BCLFilter] = {}
 
 
-def _filter_for(model, device) -> BCLFilter:
+def _filter_for(model, device, precision=None) -> BCLFilter:
     if model is not None:
-        return BCLFilter(model, device=device)
+        return BCLFilter(model, device=device, precision=precision)
     path = default_weights_path()
-    key = (str(device), str(path), path.is_file() and path.stat().st_mtime)
+    key = (str(device), str(path), path.is_file() and path.stat().st_mtime, precision)
     if key not in _DEFAULT_FILTERS:
         _DEFAULT_FILTERS.clear()
-        _DEFAULT_FILTERS[key] = BCLFilter(device=device)
+        _DEFAULT_FILTERS[key] = BCLFilter(device=device, precision=precision)
     return _DEFAULT_FILTERS[key]
 
 
@@ -752,7 +806,7 @@ def find_essential_bcl(points1: _Arr, points2: _Arr, cameraMatrix1: _Arr, camera
 
 def find_essential_bcl(points1, points2, *args, refine="method", model: BCLNet | None = None,
                        device: str | torch.device | None = None, return_info: bool = False,
-                       **kwargs) -> _EMask | _EMaskInfo:
+                       precision: str | None = None, **kwargs) -> _EMask | _EMaskInfo:
     """``cv2.findEssentialMat`` with BCLNet in front: the same calls, the same return types.
 
     All four OpenCV overloads, positionally or by keyword (OpenCV's parameter names):
@@ -773,18 +827,22 @@ def find_essential_bcl(points1, points2, *args, refine="method", model: BCLNet |
     Args:
         points1, points2: ``(N, 2)``, ``(N, 1, 2)`` or ``(1, N, 2)`` pixel coordinates, float32
             or float64 (arrays, lists, CPU tensors), ``N >= 5``.
-        method: the refinement estimator (``cv2.USAC_MAGSAC`` default, ``cv2.RANSAC``,
-            ``cv2.LMEDS``, ``cv2.USAC_*``; ``cv2.USAC_PROSAC`` orders by BCLNet's
-            probabilities).
+        method: the robust estimator, with OpenCV's meaning (``cv2.RANSAC``, ``cv2.LMEDS``,
+            ``cv2.USAC_*`` incl. ``USAC_PARALLEL``) on the network-guided candidates; not
+            given: the default (PoseLib on the network's best-ranked points).
         prob, threshold, maxIters: as in OpenCV; ``threshold`` in pixels.
         mask: optional output array of ``N`` elements, filled in place (as OpenCV does).
         refine: ``"method"`` (default: the estimator ``method`` names), ``None`` for the
             paper's network-only estimate, or a backend name (``"magsac"``, ``"prosac"``,
             ``"ransac"``, ``"poselib"``, ...).
         model: an eval-mode ``BCLNet``; default the shipped / ``$BCLFILTER_WEIGHTS`` weights,
-            or USAC_MAGSAC with a warning when there are none.
+            or the estimator alone with a warning when there are none.
         device: where the network runs.
-        return_info: also return a dict: ``probabilities (N,)``, ``kept (M,)``,
+        precision: ``None`` (the model's setting, ``"auto"`` for the default model), ``"auto"``,
+            ``"bf16"`` or ``"fp32"`` (``BCLNet.set_precision``).
+        return_info: also return a dict: ``R (3, 3)``, ``t (3,)`` (the pose, when an
+            estimator gave one), ``selection`` (the never-worse check), ``probabilities
+            (N,)``, ``kept (M,)``,
             ``candidates``, ``num_inliers``, ``backend``, ``fallback`` (reason or ``None``),
             ``timings`` (ms), ``threshold_normalized``, ``focal_mean``, ``weights``,
             ``overload``.
@@ -805,7 +863,7 @@ def find_essential_bcl(points1, points2, *args, refine="method", model: BCLNet |
         raise TypeError(f"find_essential_bcl{overload.__doc__.strip()}: {exc}") from None
     bound.apply_defaults()
     a = bound.arguments
-    filt = _filter_for(model, device)
+    filt = _filter_for(model, device, precision)
     common = dict(threshold=a.get("threshold", 1.0), prob=a.get("prob", 0.999),
                   maxIters=a.get("maxIters", 1000), return_info=True, _mask=a.get("mask"))
     method = a.get("method", _UNSET)
@@ -813,6 +871,7 @@ def find_essential_bcl(points1, points2, *args, refine="method", model: BCLNet |
         params = a["params"]
         if not isinstance(params, cv2.UsacParams):
             raise TypeError(f"params must be a cv2.UsacParams, got {type(params).__name__}")
+        _checks.usac_params(params)
         focal = _mean_focal(_camera("cameraMatrix1", a["cameraMatrix1"]),
                             _camera("cameraMatrix2", a["cameraMatrix2"]))
         chosen = (_UsacParamsBackend(params, focal)
@@ -854,14 +913,16 @@ def filter_matches(kp1, kp2=None, matches=None, K1=None, K2=None, *, threshold: 
 
     Args:
         kp1, kp2: ``list[cv2.KeyPoint]``, ``(K_i, 2)`` pixel arrays / tensors, or kornia LAFs
-            ``(1, K_i, 2, 3)``.
+            ``(1, K_i, 2, 3)``. With ``cv2.KeyPoint``s and DMatch-type matches, AdaLAM's local
+            affine check (keypoint scales, orientations, match distances; ``knnMatch`` lists
+            give Lowe ratios) prefilters what the estimator sees (``bclfilter.adalam``).
         matches: ``list[cv2.DMatch]``, a ``knnMatch`` list of lists (first of each used), or an
             ``(M, 2)`` int array / tensor of ``[idx1, idx2]``. A LightGlue / SuperGlue / hloc
             dict replaces all three: ``filter_matches(pred, K1, K2)`` (``bclfilter.inputs``).
         K1, K2: ``(3, 3)`` camera matrices (``K2`` defaults to ``K1``).
         distCoeffs1, distCoeffs2: OpenCV distortion coefficients, undone before the network.
         threshold: pixels. prob, maxIters: for the robust estimator.
-        refine: as in ``find_essential_bcl`` (default USAC_MAGSAC).
+        refine: as in ``find_essential_bcl`` (default: the named method, or PoseLib).
         model, device: as in ``find_essential_bcl``.
         return_info: also return the info dict (``E``, ``mask (M,)`` over the input matches,
             ``fallback``, ...).

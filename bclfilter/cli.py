@@ -8,12 +8,17 @@
     bclfilter export --format onnx|torchscript --out FILE   export the network (bclfilter.export)
 
 Messages for people go to stderr, so ``bclfilter match ... > out.json`` stays clean JSON.
+A user error (bad flag value, unreadable file, bad input data) ends with one line
+``bclfilter: error: ...`` on stderr and exit status 2, checked before the computation where
+it can be; ``BCLFILTER_DEBUG=1`` shows the traceback instead.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -233,7 +238,13 @@ def _load_K_dist(path: str, name: str):
         raise SystemExit(f"bclfilter: {name} file {path} must hold a 3x3 matrix (9 numbers), "
                          f"optionally followed by 4, 5, 8, 12 or 14 distortion coefficients; "
                          f"got {vals.size} numbers")
-    return vals[:9].reshape(3, 3), (vals[9:] if vals.size > 9 else None)
+    from .api import _camera
+
+    try:
+        K = _camera(name, vals[:9].reshape(3, 3))
+    except ValueError as exc:
+        raise SystemExit(f"bclfilter: {name} file {path}: {exc}") from None
+    return K, (vals[9:] if vals.size > 9 else None)
 
 
 def _distortion(args, d1_file, d2_file):
@@ -261,7 +272,7 @@ def _intrinsics(args, img1, img2):
         K1, args.dist_file1 = _load_K_dist(args.K, "--K")
         K2, args.dist_file2 = _load_K_dist(args.K2, "--K2") if args.K2 else (K1, None)
         return K1, K2, "file"
-    if args.focal:
+    if args.focal is not None:
         def k(img):
             h, w = img.shape[:2]
             cx, cy = args.pp if args.pp else ((w - 1) / 2, (h - 1) / 2)
@@ -279,9 +290,10 @@ def _intrinsics(args, img1, img2):
 def _npz_matches(path: str):
     try:
         data = np.load(path)
-    except (OSError, ValueError) as exc:
-        raise SystemExit(f"bclfilter: cannot read {path} as an npz file: {exc}") from None
-    keys = set(data.files)
+        keys = set(data.files)
+    except Exception as exc:  # noqa: BLE001 - numpy raises many types for a bad file
+        raise SystemExit(f"bclfilter: cannot read {path} as an npz file: "
+                         f"{type(exc).__name__}: {exc}") from None
     if {"keypoints0", "keypoints1"} <= keys:  # LightGlue / SuperGlue / hloc names
         from .inputs import split_matcher_output
 
@@ -319,6 +331,59 @@ def _npz_matches(path: str):
                      f"'descriptors1'/'descriptors2'")
 
 
+def _check_args(args: argparse.Namespace) -> None:
+    """Every flag value in range and every output path writable, before any work."""
+    from . import _checks
+    from .devices import resolve_device
+
+    def positive(flag, v, *, whole=False, top=math.inf):
+        if v is None:
+            return
+        if not (math.isfinite(v) and 0 < v <= top) or (whole and v != int(v)):
+            rng = f"in (0, {top:g}]" if math.isfinite(top) else "positive and finite"
+            raise SystemExit(f"bclfilter: {flag} must be {rng}, got {v}")
+
+    if getattr(args, "K2", None) and not args.K:
+        raise SystemExit("bclfilter: --K2 needs --K (the first camera) too")
+    if getattr(args, "pp", None) and getattr(args, "focal", None) is None and not args.K:
+        raise SystemExit("bclfilter: --pp needs --focal")
+    positive("--threshold", args.threshold)
+    positive("--max-iters", args.max_iters, whole=True, top=_checks.MAX_ITERS)
+    positive("--threads", args.threads, whole=True)
+    positive("--n-features", args.n_features, whole=True)
+    positive("--focal", getattr(args, "focal", None))
+    fov = getattr(args, "fov", None)
+    if fov is not None and not 0 < fov < 180:
+        raise SystemExit(f"bclfilter: --fov must lie in (0, 180) degrees, got {fov}")
+    pp = getattr(args, "pp", None)
+    if pp is not None and not all(math.isfinite(v) for v in pp):
+        raise SystemExit(f"bclfilter: --pp must be two finite numbers, got {pp}")
+    try:
+        resolve_device(args.device)
+    except (ValueError, TypeError) as exc:
+        raise SystemExit(f"bclfilter: --device: {exc}") from None
+    for flag in ("json", "viz", "out"):
+        target = getattr(args, flag, None)
+        if not target:
+            continue
+        target = Path(target)
+        if target.is_dir():
+            raise SystemExit(f"bclfilter: --{flag} {target} is a directory; give a file name")
+        parent = target.parent if str(target.parent) else Path(".")
+        if not parent.is_dir():
+            raise SystemExit(f"bclfilter: --{flag} {target}: directory {parent} does not exist")
+        if not os.access(parent, os.W_OK):
+            raise SystemExit(f"bclfilter: --{flag} {target}: directory {parent} is not "
+                             f"writable")
+    for flag in ("image1", "image2", "npz", "K", "K2", "weights"):
+        src = getattr(args, flag, None)
+        if src and not Path(src).is_file():
+            what = "is a directory" if Path(src).is_dir() else (
+                "is not a regular file" if Path(src).exists() else "does not exist")
+            name = flag if flag.startswith("image") else f"--{flag}"
+            raise SystemExit(f"bclfilter: {name} {src} {what}")
+
+
 def _match(args: argparse.Namespace) -> int:
     import warnings
 
@@ -326,12 +391,14 @@ def _match(args: argparse.Namespace) -> int:
 
     from .api import BCLFilterWarning
 
+    _check_args(args)
     if args.threads:
         torch.set_num_threads(args.threads)
     img1, img2 = _read_image(args.image1), _read_image(args.image2)
     args.dist_file1 = args.dist_file2 = None
     K1, K2, source = _intrinsics(args, img1, img2)
     d1, d2 = _distortion(args, args.dist_file1, args.dist_file2)
+    filt, base = _make_filter(args)  # a bad --weights file fails before the matching
     if args.npz:
         if args.features is not None:
             _say(f"bclfilter: --features {args.features} is ignored: the keypoints and matches "
@@ -342,7 +409,6 @@ def _match(args: argparse.Namespace) -> int:
         args.features = args.features or "sift"
         kp1, kp2, idx = _sift_matches(img1, img2, args.features, args.n_features)
         features = f"{args.features} ({args.n_features})"
-    filt, base = _make_filter(args)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", BCLFilterWarning)
         kept, info = filt.filter_matches(kp1, kp2, idx, K1, K2, threshold=args.threshold,
@@ -502,7 +568,18 @@ def build_parser() -> argparse.ArgumentParser:
     exp.set_defaults(func=_export)
     parser.add_argument("--version", action="version",
                         version=f"bclfilter {_version()}")
+    sub.add_parser("colmap", add_help=False, help="COLMAP verification / reconstruction "
+                   "(bclfilter.colmap); 'bclfilter colmap --help'")
     return parser
+
+
+def _user_error(exc: BaseException) -> int:
+    """One line on stderr, exit status 2 (argparse's convention for usage errors)."""
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    if not text.startswith("bclfilter"):
+        text = f"bclfilter: error: {text}"
+    _say(text)
+    return 2
 
 
 def _version() -> str:
@@ -530,10 +607,24 @@ def _export(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    if argv and argv[0] == "bench":
-        return _bench(argv[1:])
-    args = build_parser().parse_args(argv)
-    return args.func(args)
+    try:
+        if argv and argv[0] == "bench":
+            return _bench(argv[1:])
+        if argv and argv[0] == "colmap":  # SfM (bclfilter.colmap, needs the colmap extra)
+            from .colmap.cli import main as colmap_main
+            return colmap_main(argv[1:])
+        args = build_parser().parse_args(argv)
+        if args.func is _demo:
+            _check_args(args)
+        return args.func(args)
+    except SystemExit as exc:
+        if isinstance(exc.code, str) and not os.environ.get("BCLFILTER_DEBUG"):
+            return _user_error(exc.code)
+        raise
+    except (ValueError, TypeError, OSError) as exc:  # bad input reported by the library
+        if os.environ.get("BCLFILTER_DEBUG"):
+            raise
+        return _user_error(exc)
 
 
 if __name__ == "__main__":

@@ -64,10 +64,11 @@ def test_the_four_overloads_agree(scene, model):
     forms = [
         ((p1, p2), dict(cameraMatrix=K, method=cv2.USAC_MAGSAC, prob=0.999, threshold=1.0)),
         ((p1, p2, scene["f"], scene["pp"], cv2.USAC_MAGSAC, 0.999, 1.0, 1000), {}),
-        ((p1, p2), dict(focal=scene["f"], pp=scene["pp"], threshold=1.0)),
+        ((p1, p2), dict(focal=scene["f"], pp=scene["pp"], threshold=1.0,
+                        method=cv2.USAC_MAGSAC)),
         ((p1, p2, K, None, K, None, cv2.USAC_MAGSAC, 0.999, 1.0), {}),
         ((p1, p2, K, np.zeros(5), K, np.zeros((1, 5)), cv2.USAC_MAGSAC), {}),
-        ((p1, p2, K), dict(cameraMatrix2=K)),
+        ((p1, p2, K), dict(cameraMatrix2=K, method=cv2.USAC_MAGSAC)),
     ]
     for args, kw in forms:
         _same(ref, bclfilter.find_essential_bcl(*args, model=model, **kw))
@@ -130,7 +131,8 @@ def test_info_dict(scene, model):
     n = len(scene["p1"])
     assert info["probabilities"].shape == (n,) and info["kept"].shape == (n // 4,)
     assert info["num_inliers"] == int(mask.sum())
-    assert info["backend"] == "BCLNET+USAC_MAGSAC" and info["fallback"] is None
+    assert info["backend"] == "BCLNET+POSELIB" and info["fallback"] is None
+    assert info["R"].shape == (3, 3) and info["t"].shape == (3,)
     assert {"network", "refine", "verify", "total"} <= set(info["timings"])
     assert info["weights"] == "given model"
 
@@ -198,13 +200,14 @@ def test_two_cameras_threshold_uses_the_mean_focal(scene, model):
 
 
 def test_no_weights_falls_back_with_a_warning(scene, monkeypatch, tmp_path):
-    monkeypatch.setenv("BCLFILTER_WEIGHTS", str(tmp_path / "missing.pt"))
+    monkeypatch.delenv("BCLFILTER_WEIGHTS", raising=False)
+    monkeypatch.setattr(bclfilter.weights, "DEFAULT_WEIGHTS", tmp_path / "missing.pt")
     monkeypatch.setattr(api, "_DEFAULT_FILTERS", {})
     with pytest.warns(BCLFilterWarning, match="no trained BCLNet weights"):
         E, mask, info = bclfilter.find_essential_bcl(scene["p1"], scene["p2"], scene["K"],
                                                      return_info=True)
-    assert info["backend"] == "USAC_MAGSAC"
-    assert "missing.pt" in info["fallback"] and "USAC_MAGSAC" in info["fallback"]
+    assert info["backend"] == "POSELIB"
+    assert "missing.pt" in info["fallback"] and "PoseLib" in info["fallback"]
     assert info["kept"].size == 0 and E.shape == (3, 3)
     assert mask[scene["gt"]].mean() > 0.5 and mask[~scene["gt"]].mean() < 0.1
 
@@ -215,9 +218,15 @@ def test_an_explicit_missing_weights_file_raises(tmp_path):
 
 
 def test_few_points_fall_back_below_the_network_minimum(scene, model):
-    *_, info = bclfilter.find_essential_bcl(scene["p1"][:12], scene["p2"][:12], scene["K"],
-                                            model=model, return_info=True)
+    with pytest.warns(BCLFilterWarning, match="fallback to POSELIB"):
+        *_, info = bclfilter.find_essential_bcl(scene["p1"][:12], scene["p2"][:12], scene["K"],
+                                                model=model, return_info=True)
     assert info["fallback"].startswith("too few correspondences for BCLNet: N=12 < 32")
+    # the fallback runs the method the user named
+    with pytest.warns(BCLFilterWarning, match="fallback to RANSAC"):
+        *_, info = bclfilter.find_essential_bcl(scene["p1"][:12], scene["p2"][:12], scene["K"],
+                                                cv2.RANSAC, model=model, return_info=True)
+    assert info["backend"] == "RANSAC"
 
 
 def test_no_model_found_at_all_warns_and_returns_none(model):
@@ -390,7 +399,8 @@ def test_bclfilter_repr_and_attributes(model):
 
 
 def test_warning_points_at_the_caller(scene, monkeypatch, tmp_path):
-    monkeypatch.setenv("BCLFILTER_WEIGHTS", str(tmp_path / "missing.pt"))
+    monkeypatch.delenv("BCLFILTER_WEIGHTS", raising=False)
+    monkeypatch.setattr(bclfilter.weights, "DEFAULT_WEIGHTS", tmp_path / "missing.pt")
     monkeypatch.setattr(api, "_DEFAULT_FILTERS", {})
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
