@@ -556,6 +556,7 @@ class BCLFilter:
                 parsed.append((pairs, rebuild))
                 prep = self._prepare(pts1[pairs[:, 0]], pts2[pairs[:, 1]], K1, K2, distCoeffs1,
                                      distCoeffs2, threshold, n_min=0)
+                prep["prior"] = None  # a matcher's dict carries no keypoint frames for AdaLAM
                 slots.append(len(prepared) if len(pairs) >= 5 else None)
                 if len(pairs) >= 5:
                     prepared.append(prep)

@@ -247,6 +247,12 @@ class ExportedBCLNet:
         its input (``next(model.parameters())``)."""
         return iter([self._dtype_probe])
 
+    def named_parameters(self):
+        """None: the weights live in the file (for checks that walk a module's tensors)."""
+        return iter(())
+
+    named_buffers = named_parameters
+
     def eval(self) -> ExportedBCLNet:
         return self
 

@@ -21,7 +21,8 @@
   and becomes ``threshold / f`` with ``f`` the mean of both cameras' ``fx, fy``; an inlier has
   a squared Sampson distance ``<= (threshold / f) ** 2``; a pair with fewer valid points than
   the network accepts (32), without weights, or with a degenerate network result falls back
-  to USAC_MAGSAC on its valid points, reported in ``out["fallback"]`` and by a
+  to the named estimator (``bclfilter.pipeline.FALLBACK_BACKEND`` without one) on its
+  valid points, reported in ``out["fallback"]`` and by a
   ``BCLFilterWarning``. With a float64 model (``model.double()``) every pair's result equals
   ``find_essential_bcl(..., refine=refine)`` on that pair alone (tested).
 """
@@ -54,8 +55,8 @@ def _default_model():
         try:
             _MODELS[key] = (load_model(path), None)
         except WeightsError as exc:
-            _MODELS[key] = (None, f"no trained BCLNet weights ({exc}); USAC_MAGSAC on all "
-                                  f"points instead")
+            _MODELS[key] = (None, f"no trained BCLNet weights ({exc}); a robust estimator "
+                                  f"on all points instead")
     return _MODELS[key]
 
 
@@ -219,7 +220,8 @@ def find_essential_torch(kpts1: torch.Tensor, kpts2: torch.Tensor, K1: torch.Ten
             xn = xs[j].detach().double().cpu().numpy()
             r = _numpy_finish(xn, thr_n[i], out, j, name, float(focal[i]), prob, max_iters,
                               fallback[i])
-            _store(i, r, sel, xn, scores, E, probs, inl, R, t, backend, fallback)
+            _store(i, r, sel, xn, float(thr_n[i]), scores, E, probs, inl, R, t, backend,
+                   fallback)
     for i in range(b):
         if fallback[i] is not None and backend[i] is None:  # the network did not run
             from .pipeline import _fallback
@@ -227,8 +229,9 @@ def find_essential_torch(kpts1: torch.Tensor, kpts2: torch.Tensor, K1: torch.Ten
             sel = idx_of[i]
             xi = x[i].index_select(0, sel).detach().double().cpu().numpy()
             r = _fallback(xi[:, :2], xi[:, 2:], float(thr_n[i]), fallback[i], prob=prob,
-                          max_iters=max_iters, focal=float(focal[i]))
-            _store(i, r, sel, xi, None, E, probs, inl, R, t, backend, fallback)
+                          max_iters=max_iters, focal=float(focal[i]), backend=name)
+            _store(i, r, sel, xi, float(thr_n[i]), None, E, probs, inl, R, t, backend,
+                   fallback)
     kept = torch.full((b, n2), -1, dtype=torch.long, device=dev)
     for i, k in enumerate(kept_rows):
         if k is not None:
@@ -276,13 +279,13 @@ def _numpy_finish(xn, thr_n, out, j, name, focal, prob, max_iters, reason):
     if name is None:  # the network-only result was degenerate
         return _fallback(xn[:, :2], xn[:, 2:], float(thr_n), reason, prob=prob,
                          max_iters=max_iters, focal=focal,
-                         probabilities=np.clip(scores, 0.0, 1.0), kept=kept)
+                         probabilities=np.clip(scores, 0.0, 1.0), kept=kept, backend=name)
     e_hat = out.E_hat[j].detach().double().cpu().numpy()
     return _finish(xn[:, :2], xn[:, 2:], float(thr_n), e_hat, scores, kept, 0.0, name, focal,
                    "auto", prob, max_iters)
 
 
-def _store(i, r, sel, xn, scores, E, probs, inl, R, t, backend, fallback):
+def _store(i, r, sel, xn, thr_n, scores, E, probs, inl, R, t, backend, fallback):
     """Write pair ``i``'s numpy ``PipelineResult`` into the batch tensors (at its valid
     points ``sel``), with ``cv2.recoverPose`` on its final inliers."""
     from .geometry import recover_pose
@@ -298,7 +301,12 @@ def _store(i, r, sel, xn, scores, E, probs, inl, R, t, backend, fallback):
     inl[i] = inl[i].index_put((sel,), torch.as_tensor(r.inliers, device=dev))
     if r.E is None:
         return
-    Ei = np.asarray(r.E, dtype=np.float64) / np.linalg.norm(r.E)
+    # as the numpy API: every returned E is essential, and the mask is the test under it
+    from .pipeline import essential_projection, verify
+
+    Ei = essential_projection(r.E)
+    r.inliers = verify(Ei, xn[:, :2], xn[:, 2:], thr_n)
+    inl[i] = inl[i].index_put((sel,), torch.as_tensor(r.inliers, device=dev))
     E[i] = torch.as_tensor(Ei, dtype=dtype, device=dev)
     if r.inliers.sum() >= 5:
         Rm, tv, _, _ = recover_pose(Ei, xn[:, :2], xn[:, 2:], mask=r.inliers)

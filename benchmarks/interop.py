@@ -18,6 +18,7 @@ import argparse
 import copy
 import os
 import statistics
+import sys
 import tempfile
 import time
 
@@ -41,6 +42,8 @@ def main(argv=None) -> int:
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--batch", type=int, default=8)
+    ap.add_argument("--onnx", help="an existing export to time (default: export now)")
+    ap.add_argument("--torchscript", help="an existing export to time (default: export now)")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     os.environ.setdefault("ORT_NUM_THREADS", str(args.threads))
@@ -55,18 +58,22 @@ def main(argv=None) -> int:
     ref = copy.deepcopy(model).set_impl("reference")
     tmp = tempfile.mkdtemp()
     t0 = time.perf_counter()
-    ts_path = export_model(os.path.join(tmp, "m.pt"), format="torchscript", model=model)
+    ts_path = args.torchscript or export_model(os.path.join(tmp, "m.pt"), format="torchscript",
+                                               model=model)
     t_ts = time.perf_counter() - t0
     t0 = time.perf_counter()
-    onnx_path = export_model(os.path.join(tmp, "m.onnx"), format="onnx", model=model)
+    onnx_path = args.onnx or export_model(os.path.join(tmp, "m.onnx"), format="onnx",
+                                          model=model)
     t_onnx = time.perf_counter() - t0
     ts = load_exported(ts_path)
     onx = load_exported(onnx_path)
     so = ort.SessionOptions()
     so.intra_op_num_threads = so.inter_op_num_threads = args.threads
     onx._session = ort.InferenceSession(str(onnx_path), so, providers=["CPUExecutionProvider"])
-    print(f"export: TorchScript {t_ts:.0f} s, ONNX {t_onnx:.0f} s; torch threads "
+    print(f"export: TorchScript {t_ts:.0f} s, ONNX {t_onnx:.0f} s (0: given files); torch "
+          f"threads "
           f"{args.threads}, onnxruntime threads {args.threads}\n")
+    sys.stdout.flush()
     print("| N | eager fast (ms) | eager reference (ms) | TorchScript (ms) | ONNX Runtime (ms) |")
     print("|---|---|---|---|---|")
     for n in args.ns:
@@ -76,7 +83,7 @@ def main(argv=None) -> int:
                    _median_ms(lambda: ref(x), args.repeats),
                    _median_ms(lambda: ts.graph(x), args.repeats),
                    _median_ms(lambda: onx.graph(x), args.repeats)]
-        print(f"| {n} | " + " | ".join(f"{v:.0f}" for v in row) + " |")
+        print(f"| {n} | " + " | ".join(f"{v:.0f}" for v in row) + " |", flush=True)
 
     print(f"\n| N | B | refine | find_essential_torch, one batch (ms) | find_essential_bcl, "
           f"pair by pair (ms) |")
@@ -102,7 +109,7 @@ def main(argv=None) -> int:
                 warnings.simplefilter("ignore")
                 a = _median_ms(torch_api, args.repeats)
                 b = _median_ms(numpy_api, args.repeats)
-            print(f"| {n} | {args.batch} | {refine or 'none'} | {a:.0f} | {b:.0f} |")
+            print(f"| {n} | {args.batch} | {refine or 'none'} | {a:.0f} | {b:.0f} |", flush=True)
     return 0
 
 

@@ -101,7 +101,9 @@ def test_too_few_valid_points_fall_back_with_a_warning(model64, pairs):
         with torch.no_grad():
             out = find_essential_torch(k1, k2, K1, K2, mask=mask, model=model64)
     assert out["fallback"][0] is None and "N=20 < 32" in out["fallback"][1]
-    assert out["backend"][1] == "USAC_MAGSAC"
+    from bclfilter.pipeline import FALLBACK_BACKEND
+
+    assert out["backend"][1] == FALLBACK_BACKEND
     assert not out["inliers"][1, 20:].any()
     assert torch.isfinite(out["R"]).all()  # both pairs have a pose
 
