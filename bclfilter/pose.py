@@ -24,7 +24,8 @@ __all__ = ["OPTIONS", "estimate_relative_pose"]
 #: Every option with its default.
 OPTIONS: dict[str, Any] = {
     "threshold": 1.0,      # inlier threshold in pixels (PoseLib: max_epipolar_error)
-    "refine": "magsac",    # robust estimator after the network; None: network only
+    "refine": "method",    # robust estimator after the network: find_essential_bcl's default
+                           # ("method"), a name ("magsac", "poselib", ...), None: network only
     "prob": 0.999,         # confidence (PoseLib: success_prob)
     "max_iters": 10000,    # most robust iterations (PoseLib: max_iterations)
     "model": None,         # a BCLNet / load_exported(...); default the shipped weights

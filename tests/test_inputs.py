@@ -127,9 +127,11 @@ def test_cv2_types_round_trip(scene, model, reference):
     k0 = [cv2.KeyPoint(float(x), float(y), 3) for x, y in kp0]
     k1 = [cv2.KeyPoint(float(x), float(y), 3) for x, y in kp1]
     dm = [cv2.DMatch(int(a), int(b), 0.0) for a, b in pairs]
-    kept = bclfilter.filter_matches(k0, k1, dm, K1, K2, model=model)
-    assert all(isinstance(m, cv2.DMatch) for m in kept)
-    assert [(m.queryIdx, m.trainIdx) for m in kept] == [tuple(r) for r in pairs[keep]]
+    kept, info = bclfilter.filter_matches(k0, k1, dm, K1, K2, model=model, return_info=True)
+    # (cv2.KeyPoint + DMatch input also gets the AdaLAM prior, so its mask may differ from the
+    # array call's: the type and identity of what comes back is the point here)
+    assert 0 < len(kept) < len(dm) and all(isinstance(m, cv2.DMatch) for m in kept)
+    assert kept == [dm[i] for i in np.flatnonzero(info["mask"])]
 
 
 def test_bad_matcher_outputs_are_refused(scene, model, reference):
