@@ -106,7 +106,8 @@ def test_onnx_export_is_dynamic_in_n_and_equals_eager(onnx_file, model, scenes):
     out = bclfilter.find_essential_torch(torch.from_numpy(p.kp1), torch.from_numpy(p.kp2),
                                          torch.from_numpy(p.K1), torch.from_numpy(p.K2),
                                          refine="magsac", model=exported)
-    _, m = bclfilter.find_essential_bcl(p.kp1, p.kp2, p.K1, cameraMatrix2=p.K2, model=model)
+    _, m = bclfilter.find_essential_bcl(p.kp1, p.kp2, p.K1, cameraMatrix2=p.K2, model=model,
+                                        refine="magsac")
     np.testing.assert_array_equal(out["inliers"].numpy(), m[:, 0] > 0)
 
 
