@@ -312,7 +312,9 @@ class BCLFilter:
         weights: weights file for the default model (default: ``$BCLFILTER_WEIGHTS`` or the
             shipped file). An explicitly given file must load; a missing DEFAULT file makes
             the filter fall back to USAC_MAGSAC with a ``BCLFilterWarning`` per call site.
-        device: where the network runs (default: the model's device, or CPU).
+        device: where the network runs: a given ``model`` stays where it is unless told; a
+            loaded one goes to ``"auto"`` by default (CUDA, then MPS, then CPU:
+            ``bclfilter.devices.resolve_device``). A device this machine lacks: ``ValueError``.
         refine: default refinement: ``"method"`` (the backend ``method`` names, USAC_MAGSAC
             unless told), ``None`` (network only), or a backend name.
         candidates: which points the refinement sees (``bclfilter.pipeline``): ``"auto"``,
@@ -353,12 +355,12 @@ class BCLFilter:
                 model.set_precision(precision)
             self.model, self.weights = model, "given model"
         elif weights is not None:
-            self.model, self.weights = load_model(weights, device=device,
+            self.model, self.weights = load_model(weights, device=device or "auto",
                                                   precision=precision or "auto"), str(weights)
         else:
             path = default_weights_path()
             try:
-                self.model, self.weights = load_model(path, device=device,
+                self.model, self.weights = load_model(path, device=device or "auto",
                                                       precision=precision or "auto"), str(path)
             except WeightsError as exc:
                 # One rule: weights the user named ($BCLFILTER_WEIGHTS) or a shipped file that

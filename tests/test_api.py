@@ -421,3 +421,19 @@ def test_intrinsics_from_image_size():
         bclfilter.intrinsics_from_image_size(0, 480)
     with pytest.raises(ValueError, match=r"fov_deg must lie in \(0, 180\)"):
         bclfilter.intrinsics_from_image_size(640, 480, fov_deg=200)
+
+
+def test_default_device_is_auto(monkeypatch):
+    """BCLFilter loads its model onto resolve_device('auto') unless told otherwise."""
+    import bclfilter.api as api
+    seen = []
+    real = api.load_model
+
+    def spy(path=None, *, device=None, **kw):
+        seen.append(device)
+        return real(path, device=device, **kw)
+
+    monkeypatch.setattr(api, "load_model", spy)
+    f = api.BCLFilter()
+    assert seen == ["auto"]
+    assert f.device == api.resolve_device("auto")
