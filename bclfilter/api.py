@@ -5,7 +5,7 @@
 
     good = bclfilter.filter_matches(kp1, kp2, matches, K1, K2)       # cv2.KeyPoint / DMatch in,
                                                                      # the same types out
-    bcl = bclfilter.BCLFilter(device="cuda")                         # model loaded once
+    bcl = bclfilter.BCLFilter()            # model loaded once, on device "auto"
     results = bcl.find_essential_batch([(p1, p2, K1, K2), ...])      # one forward per N
 
 Decisions (the OpenCV documentation is silent on a learned filter, so these are ours):
