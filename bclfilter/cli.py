@@ -65,8 +65,9 @@ def _make_filter(args):
         filt = BCLFilter(device=args.device, refine=refine)
     if filt.model is None:
         _banner(f"NO TRAINED WEIGHTS: {filt.no_model_reason}. The 'BCLNet' rows below are "
-                f"the USAC_MAGSAC fallback, not the network. Pass --weights FILE, set "
-                f"$BCLFILTER_WEIGHTS, or --random-weights to run the untrained network.")
+                f"the classical estimator alone (fallback), not the network. Pass --weights "
+                f"FILE, set $BCLFILTER_WEIGHTS, or --random-weights to run the untrained "
+                f"network.")
         return filt, "bclfilter[FALLBACK, no weights]"
     return filt, "BCLNet"
 
