@@ -142,6 +142,25 @@ def save_checkpoint(path: Path, model, optim, sched, step: int, rng: np.random.G
     tmp.replace(path)
 
 
+# settings that do not change what is trained (where it runs, how it reports)
+_RESUME_NEUTRAL = {"resume", "out", "threads", "no_progress", "log_every", "ckpt_every",
+                   "time_limit", "stop_after", "pool_workers", "pool_pairs", "device"}
+
+
+def resume_changes(saved: dict, args: argparse.Namespace) -> dict:
+    """``{name: [checkpoint value, this run's value]}`` for training settings a resume changes."""
+    now = {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()}
+    out = {}
+    for k, v in now.items():
+        if k.startswith("_") or k in _RESUME_NEUTRAL or k not in saved:
+            continue
+        old = saved[k]
+        if (list(old) if isinstance(old, (list, tuple)) else old) != \
+                (list(v) if isinstance(v, (list, tuple)) else v):
+            out[k] = [old, v]
+    return out
+
+
 # ----------------------------------------------------------------------------- training
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m weights_tools.train",
@@ -358,6 +377,11 @@ def train(args: argparse.Namespace) -> dict:
         plot_curves(log_path, png)
 
     elapsed0 = float(ckpt["args"].get("_elapsed", 0.0)) if ckpt else 0.0
+    if ckpt:  # a resume with other settings starts a new phase of the run: say so in the log
+        changed = resume_changes(ckpt["args"], args)
+        log({"kind": "resume", "step": step, "time": elapsed0, "changed": changed})
+        if changed:
+            print(f"resuming at step {step} with changed settings: {changed}", file=sys.stderr)
     t0 = time.time()
     bar = None
     if not args.no_progress:

@@ -41,7 +41,8 @@ def test_time_limit_then_resume_matches_uninterrupted(tmp_path):
     assert res["step"] == 3
 
     def losses(d):
-        return [json.loads(x)["loss"] for x in (d / "log.jsonl").read_text().splitlines()]
+        rows = [json.loads(x) for x in (d / "log.jsonl").read_text().splitlines()]
+        return [r["loss"] for r in rows if r["kind"] == "train"]
     a, b = losses(full), losses(part)
     assert len(a) == len(b) == 3
     assert np.allclose(a, b, rtol=1e-5, atol=1e-6)
@@ -92,8 +93,12 @@ def test_v2_resume_is_exact(tmp_path):
         assert res["step"] == 4
     finally:
         torch.set_num_threads(threads)
-    rows = [[json.loads(x) for x in (d / "log.jsonl").read_text().splitlines()]
+    logs = [[json.loads(x) for x in (d / "log.jsonl").read_text().splitlines()]
             for d in (full, part)]
+    assert [r for r in logs[1] if r["kind"] == "resume"] == \
+        [{"kind": "resume", "step": 2, "time": pytest.approx(ck["args"]["_elapsed"]),
+          "changed": {}}]   # same settings: the log says the resume changed nothing
+    rows = [[r for r in rr if r["kind"] == "train"] for rr in logs]
     assert [r["loss"] for r in rows[0]] == [r["loss"] for r in rows[1]]
     assert [r["n"] for r in rows[0]] == [r["n"] for r in rows[1]]
     assert len({r["n"] for r in rows[0]}) > 1  # N changes from batch to batch
@@ -103,6 +108,27 @@ def test_v2_resume_is_exact(tmp_path):
     fb = torch.load(part / "last.pt", weights_only=True)
     assert all(torch.equal(fa["model"][k], fb["model"][k]) for k in fa["model"])
     assert fa["numpy_rng"] == fb["numpy_rng"]
+
+
+def test_resume_with_other_settings_logs_what_changed(tmp_path):
+    from bclfilter.data.pool import fill_pool
+
+    pool = tmp_path / "pool"
+    fill_pool(pool, 2, seed=5, variant="tiny", shard_size=2)
+    out = tmp_path / "run"
+    threads = torch.get_num_threads()
+    try:
+        train(_v2_args(pool, out, ["--iters", "3", "--stop-after", "1"]))
+        train(_v2_args(pool, out, ["--iters", "3", "--stop-after", "2", "--n-range", "32", "64",
+                                   "--resume", str(out / "last.pt"), "--ckpt-every", "7"]))
+    finally:
+        torch.set_num_threads(threads)
+    rows = [json.loads(x) for x in (out / "log.jsonl").read_text().splitlines()]
+    resumes = [r for r in rows if r["kind"] == "resume"]
+    # the new N range is a change of what is trained; the checkpoint interval is not
+    assert len(resumes) == 1 and resumes[0]["step"] == 1
+    assert resumes[0]["changed"] == {"n_range": [[48, 96], [32, 64]]}
+    assert 32 <= [r for r in rows if r["kind"] == "train"][-1]["n"] <= 64
 
 
 def test_v2_validates_on_suites_and_selects_by_their_mean(tmp_path):
