@@ -104,6 +104,12 @@ POSELIB_MAX_ITERS = 10000
 #: second opinion 88.0 / 0.53, order 88.0 / 0.73, no prior 80.0 / 1.25.
 PRIOR_MODE = "prefilter"
 #: Inlier ratio (of the guided model, over all points) from which a plain run competes.
+#: Tried lower (0.3, ``bclfilter bench --methods default --max-iters 10000``, v1 weights):
+#: synthetic-v1 40 % bucket 79.0 -> 81.0 mAP5 (PoseLib alone 86.0), but rendered-v1 >= 30 %
+#: bucket 100.0 -> 96.9 (the MSAC score picked a worse plain model); so it stays 0.6.
+#: Also tried and dropped: a plain run (PoseLib's 100,000 iterations) where the guided model
+#: explains < 5 % of the points: it fixed one Strecha gaps 2-4 plain-NN pair but took
+#: synthetic-v1's 5 % bucket from 31.0 to 21.0 (more inliers, wrong model).
 HIGH_INLIER_RATIO = 0.6
 
 Refine = Union[str, EssentialBackend, None]
@@ -314,8 +320,8 @@ def ordering_uninformative(probabilities: np.ndarray, inliers: np.ndarray,
     compared with the guided one), or ``None``. Cheap: uses the guided model's inliers.
 
     * fewer than ``n_small`` points (the network's statistics are weak, a plain run is cheap);
-    * a very high inlier ratio (``>= HIGH_INLIER_RATIO``: any sampler succeeds, a plain
-      run costs little and the ranking adds nothing);
+    * a high inlier ratio (``>= HIGH_INLIER_RATIO``: any sampler succeeds, a plain run costs
+      little and the ranking adds nothing);
     * a degenerate network output (non-finite or near-constant probabilities);
     * the best-ranked quarter holds no more inliers than the whole set (``<= 1.1x`` the
       overall inlier ratio): the ordering carries no information, or is adversarial.

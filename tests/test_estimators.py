@@ -121,6 +121,11 @@ def test_ordering_check_reasons():
     assert "degenerate" in pipeline.ordering_uninformative(np.full(400, 0.3), inl, 100)
     assert "high inlier" in pipeline.ordering_uninformative(good, np.ones(400, bool), 100)
     assert "uninformative" in pipeline.ordering_uninformative(1 - good, inl, 100)
+    # the threshold is HIGH_INLIER_RATIO of the guided model's inliers over all points
+    below = np.arange(400) < int(400 * pipeline.HIGH_INLIER_RATIO) - 1
+    assert pipeline.ordering_uninformative(np.where(below, 0.9, 0.1), below, 100) is None
+    at = np.arange(400) < int(400 * pipeline.HIGH_INLIER_RATIO)
+    assert "high inlier" in pipeline.ordering_uninformative(np.where(at, 0.9, 0.1), at, 100)
 
 
 def test_small_n_uses_all_points_in_order_for_named_methods():
@@ -129,8 +134,10 @@ def test_small_n_uses_all_points_in_order_for_named_methods():
     r = estimate_normalized(oracle(p), x1, x2, th, refine="RANSAC", focal=f)
     np.testing.assert_array_equal(r.candidates, np.arange(60))
     assert rot_err(r, p) < 2.0
-    p, x1, x2, th, f = _pair(6, n=400, inlier_ratio=0.7)
+    # (an inlier ratio between LOW_ and HIGH_INLIER_RATIO: no plain run competes)
+    p, x1, x2, th, f = _pair(6, n=400, inlier_ratio=0.25)
     r = estimate_normalized(oracle(p), x1, x2, th, refine="RANSAC", focal=f)
+    assert r.selection is None
     assert len(r.candidates) == 100  # the kept N/4 above SMALL_N
 
 
@@ -178,8 +185,13 @@ def test_every_fallback_warns_and_runs_the_named_method():
 
 def test_usac_parallel_by_name_and_flag():
     p, x1, x2, th, f = _pair(8)
-    r = estimate_normalized(oracle(p), x1, x2, th, refine="USAC_PARALLEL", focal=f)
-    assert r.backend == "BCLNET+USAC_PARALLEL" and rot_err(r, p) < 2.0  # parallel: not seeded
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)  # OpenCV's parallel USAC is reproducible only on one thread (measured:
+    try:                  # on two, 4 runs in 12 ended at 13.5 deg instead of 0.7)
+        r = estimate_normalized(oracle(p), x1, x2, th, refine="USAC_PARALLEL", focal=f)
+    finally:
+        cv2.setNumThreads(threads)
+    assert r.backend == "BCLNET+USAC_PARALLEL" and rot_err(r, p) < 2.0
     E, mask = bclfilter.find_essential_bcl(p.kp1, p.kp2, p.K1, cv2.USAC_PARALLEL,
                                            cameraMatrix2=p.K2, model=oracle(p).eval())
     assert E.shape == (3, 3) and mask.shape == (len(p.kp1), 1)

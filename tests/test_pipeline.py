@@ -113,7 +113,7 @@ def test_refinement_candidates(refine, candidates, expect):
 
 
 def test_too_few_verified_candidates_use_the_kept_set():
-    p, x1, x2, th, f = _pair(5)
+    p, x1, x2, th, f = _pair(5, inlier_ratio=0.2)  # below HIGH_INLIER_RATIO: no plain run
     E_wrong = essential_projection(np.random.default_rng(0).normal(size=(3, 3)))
     net = OracleNet(E_wrong)
     r = estimate_normalized(net, x1, x2, th, refine="USAC_MAGSAC", candidates="verified",
