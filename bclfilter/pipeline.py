@@ -36,9 +36,11 @@ Rules (the same in every path, so the mask always agrees with the returned E):
   ``candidates="verified"``.
 * **Refit** (every estimator path, the fallback too): :func:`refit` on all ``N`` points.
 * **Never worse than the estimator alone**: where :func:`ordering_uninformative` says the
-  ranking may not help (small ``N``, a high inlier ratio, near-constant probabilities, a
-  best-ranked quarter no richer in inliers than the whole), the same estimator also runs
-  plainly on all points and the lower :func:`msac_score` on all points wins;
+  ranking may not help (small ``N``, a high inlier ratio, a guided model that explains few
+  points, near-constant probabilities, a best-ranked quarter no richer in inliers than the
+  whole), the same estimator also runs plainly on all points and the lower
+  :func:`msac_score` on all points wins (after a suspect guided model, only with
+  ``LOW_RATIO_MARGIN`` times its inliers);
   ``selection`` reports it and its cost.
 * **Keypoint prior** (``priors``): a mask from an independent filter (AdaLAM on cv2.KeyPoint
   frames, ``bclfilter.adalam``), combined as ``PRIOR_MODE`` says.
@@ -67,7 +69,8 @@ from .geometry import recover_pose, sampson_distance
 from .model import BCLNet
 
 __all__ = ["CANDIDATES", "DEFAULT_BACKEND", "FALLBACK_BACKEND", "HIGH_INLIER_RATIO",
-           "MIN_CANDIDATES", "MIN_INLIERS", "SMALL_N", "PipelineResult", "PixelFrameBackend",
+           "LOW_INLIER_RATIO", "LOW_RATIO_MARGIN", "MIN_CANDIDATES", "MIN_INLIERS",
+           "PLAIN_MAX_ITERS", "SMALL_N", "PipelineResult", "PixelFrameBackend",
            "essential_projection", "estimate_normalized", "estimate_normalized_batch",
            "msac_score", "ordering_uninformative", "refit", "verify"]
 
@@ -107,10 +110,20 @@ PRIOR_MODE = "prefilter"
 #: Tried lower (0.3, ``bclfilter bench --methods default --max-iters 10000``, v1 weights):
 #: synthetic-v1 40 % bucket 79.0 -> 81.0 mAP5 (PoseLib alone 86.0), but rendered-v1 >= 30 %
 #: bucket 100.0 -> 96.9 (the MSAC score picked a worse plain model); so it stays 0.6.
-#: Also tried and dropped: a plain run (PoseLib's 100,000 iterations) where the guided model
-#: explains < 5 % of the points: it fixed one Strecha gaps 2-4 plain-NN pair but took
-#: synthetic-v1's 5 % bucket from 31.0 to 21.0 (more inliers, wrong model).
 HIGH_INLIER_RATIO = 0.6
+#: Inlier ratio below which the guided model is suspect (it explains few points: possibly a
+#: wrong local optimum on a pair where the ranking did not help). A plain run with PoseLib's
+#: own iteration bound ``PLAIN_MAX_ITERS`` competes and replaces the guided model only if it
+#: has a better MSAC score AND at least ``LOW_RATIO_MARGIN`` times its inliers. Measured (v1
+#: weights): on Strecha gaps 2-4 plain NN the two pairs the default got wrong had guided
+#: inlier ratios 0.039 and 0.025 (every correct one >= 0.067); PoseLib at 100,000 iterations
+#: fixes one of them (0.2 deg, about 3x the guided model's inliers). Without the margin the
+#: rule took synthetic-v1's 5 % bucket from 31.0 to 21.0 mAP5: there the plain models that won
+#: on MSAC were wrong with 0.96-1.32x the guided model's inliers.
+LOW_INLIER_RATIO = 0.05
+LOW_RATIO_MARGIN = 1.5
+#: PoseLib's iteration bound for that plain run (PoseLib's own default maximum).
+PLAIN_MAX_ITERS = 100_000
 
 Refine = Union[str, EssentialBackend, None]
 
@@ -322,6 +335,8 @@ def ordering_uninformative(probabilities: np.ndarray, inliers: np.ndarray,
     * fewer than ``n_small`` points (the network's statistics are weak, a plain run is cheap);
     * a high inlier ratio (``>= HIGH_INLIER_RATIO``: any sampler succeeds, a plain run costs
       little and the ranking adds nothing);
+    * a low inlier ratio of the guided model (``< LOW_INLIER_RATIO``: it explains few points;
+      the plain model must then also have ``LOW_RATIO_MARGIN`` times its inliers to win);
     * a degenerate network output (non-finite or near-constant probabilities);
     * the best-ranked quarter holds no more inliers than the whole set (``<= 1.1x`` the
       overall inlier ratio): the ordering carries no information, or is adversarial.
@@ -334,6 +349,8 @@ def ordering_uninformative(probabilities: np.ndarray, inliers: np.ndarray,
     ratio = float(inliers.mean()) if n else 0.0
     if ratio >= HIGH_INLIER_RATIO:
         return f"high inlier ratio ({ratio:.2f} >= {HIGH_INLIER_RATIO})"
+    if ratio < LOW_INLIER_RATIO:
+        return f"low inlier ratio of the guided model ({ratio:.3f} < {LOW_INLIER_RATIO})"
     top = np.argsort(-probabilities, kind="stable")[: max(n // 4, MIN_INLIERS)]
     top_ratio = float(inliers[top].mean())
     if top_ratio <= 1.1 * ratio:
@@ -442,10 +459,17 @@ def _finish(x1n, x2n, threshold, e_hat, scores, kept, network_ms, refine, focal,
                 probabilities, verify(model.E, x1n, x2n, threshold), SMALL_N)
             if why is not None:
                 t1 = time.perf_counter()
-                plain = backend.estimate(x1n, x2n, threshold, prob=prob, max_iters=max_iters)
+                low = why.startswith("low inlier ratio")
+                plain = backend.estimate(
+                    x1n, x2n, threshold, prob=prob,
+                    max_iters=max(max_iters, PLAIN_MAX_ITERS) if low and
+                    backend.name == "POSELIB" else max_iters)
                 other = refit(_as_model(plain), x1n, x2n, threshold) if plain.ok else None
                 won = (other is not None and msac_score(other.E, x1n, x2n, threshold)
                        < msac_score(model.E, x1n, x2n, threshold))
+                if won and low:  # a suspect guided model yields only to clearly more support
+                    won = (verify(other.E, x1n, x2n, threshold).sum()
+                           >= LOW_RATIO_MARGIN * verify(model.E, x1n, x2n, threshold).sum())
                 if won:
                     model, cand = other, np.arange(n, dtype=np.int64)
                 selection = {"reason": why, "kept": "plain" if won else "guided",

@@ -112,6 +112,22 @@ def test_never_worse_on_a_high_inlier_set():
     assert rot_err(r, p) < 1.0
 
 
+def adversarial(p):
+    """Ranks every outlier above every inlier (the guided model sees outliers only)."""
+    return RankNet(lambda x: np.where(p.is_inlier, 0.1, 0.9))
+
+
+def test_a_suspect_guided_model_yields_to_clearly_more_support(monkeypatch):
+    p, x1, x2, th, f = _pair(12, n=2000, inlier_ratio=0.4)
+    r = estimate_normalized(adversarial(p), x1, x2, th, focal=f)
+    assert r.selection is not None and r.selection["reason"].startswith("low inlier ratio")
+    assert r.selection["kept"] == "plain" and rot_err(r, p) < 2.0
+    # the same pair when the plain model would need 1e9 times the inliers: the guided stays
+    monkeypatch.setattr(pipeline, "LOW_RATIO_MARGIN", 1e9)
+    r = estimate_normalized(adversarial(p), x1, x2, th, focal=f)
+    assert r.selection["kept"] == "guided"
+
+
 def test_ordering_check_reasons():
     inl = np.zeros(400, bool)
     inl[:100] = True
@@ -121,6 +137,10 @@ def test_ordering_check_reasons():
     assert "degenerate" in pipeline.ordering_uninformative(np.full(400, 0.3), inl, 100)
     assert "high inlier" in pipeline.ordering_uninformative(good, np.ones(400, bool), 100)
     assert "uninformative" in pipeline.ordering_uninformative(1 - good, inl, 100)
+    few = np.zeros(400, bool)
+    few[:10] = True   # the guided model explains 2.5 % of the points: suspect
+    assert "low inlier ratio" in pipeline.ordering_uninformative(np.where(few, 0.9, 0.1), few,
+                                                                 100)
     # the threshold is HIGH_INLIER_RATIO of the guided model's inliers over all points
     below = np.arange(400) < int(400 * pipeline.HIGH_INLIER_RATIO) - 1
     assert pipeline.ordering_uninformative(np.where(below, 0.9, 0.1), below, 100) is None
