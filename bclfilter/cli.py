@@ -500,8 +500,9 @@ def _bench(argv: list[str]) -> int:
 
 def _network_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--threshold", type=float, default=1.0, help="inlier threshold in pixels")
-    p.add_argument("--refine", choices=_REFINE_CHOICES, default="magsac",
-                   help="robust estimator after the network ('none': network only)")
+    p.add_argument("--refine", choices=_REFINE_CHOICES, default="poselib",
+                   help="robust estimator after the network (default: poselib, the library's "
+                        "default path; 'none': network only)")
     p.add_argument("--weights", help="BCLNet weights file (default: shipped / "
                                      "$BCLFILTER_WEIGHTS)")
     p.add_argument("--random-weights", action="store_true",

@@ -37,7 +37,7 @@ def test_demo_random_weights_is_labelled(capsys):
                      "--max-iters", "500", "--threads", "1"]) == 0
     cap = capsys.readouterr()
     assert "RANDOM WEIGHTS" in cap.err
-    assert "| BCLNet[RANDOM WEIGHTS]+magsac |" in cap.out
+    assert "| BCLNet[RANDOM WEIGHTS]+poselib |" in cap.out
     assert "picture:" not in cap.out
 
 
