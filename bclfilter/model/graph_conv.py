@@ -69,8 +69,11 @@ def knn_indices_chunked(features: torch.Tensor, k: int, chunk: int | None = None
     would be k values larger than a top-k value. This turns a top-k over N values per row into
     an element-wise maximum of ``groups`` contiguous slices (vectorised) and two top-k over
     ``nb`` and ``k * groups`` values. torch has no fused distance + top-k on CPU, hence written
-    here. The candidates are kept in increasing column order so that exact ties (duplicate
-    correspondences) come out in the same order as from a top-k over the whole row.
+    here. The candidates are kept in increasing column order, which makes the order of exact
+    ties (duplicate correspondences) deterministic; it is not always the order a top-k over
+    the whole row gives (torch.topk does not define one): with exactly duplicated points the
+    two can pick different members of a tied group (measured: 2000 points with every feature
+    column duplicated), with identical distance lists.
 
     Args:
         features: ``(B, C, N)``.
@@ -117,7 +120,7 @@ def knn_indices_chunked(features: torch.Tensor, k: int, chunk: int | None = None
             continue
         best = d.view(b, rows, groups, nb).amax(dim=2).topk(kb, dim=-1, sorted=False)[1]
         best = best.sort(dim=-1).values
-        # Candidates in increasing column order, so exact ties resolve as in a full top-k.
+        # Candidates in increasing column order: exact ties resolve deterministically.
         cand = (best.unsqueeze(2) + offsets.view(groups, 1)).view(b, rows, groups * kb)
         sel = torch.gather(d, 2, cand).topk(k, dim=-1)[1]
         out[:, start:stop] = torch.gather(cand, 2, sel)
