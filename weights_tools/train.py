@@ -399,12 +399,28 @@ def train(args: argparse.Namespace) -> dict:
           file=sys.stderr)
     while step < args.iters:
         xs, ys, virt = to_tensors(draw(rng), device)
-        with autocast(step_precision, device):   # loss below in float32
-            out = step_model(xs)
-        loss, parts = loss_fn(out, ys, virt, step)
         optim.zero_grad(set_to_none=True)
-        loss.backward()
-        optim.step()
+        skipped = None
+        try:
+            with autocast(step_precision, device):   # loss below in float32
+                out = step_model(xs)
+            loss, parts = loss_fn(out, ys, virt, step)
+            if not torch.isfinite(loss):
+                skipped = f"non-finite loss ({float(loss)})"
+            else:
+                loss.backward()
+                if not all(torch.isfinite(q.grad).all() for q in model.parameters()
+                           if q.grad is not None):
+                    skipped = "non-finite gradient"
+        except torch.linalg.LinAlgError as exc:   # e.g. eigh of a NaN eight-point system
+            skipped = f"{type(exc).__name__}: {str(exc).splitlines()[0]}"
+        if skipped is None:
+            optim.step()
+        else:  # a bad batch must not poison the weights: no update, the schedule moves on
+            optim.zero_grad(set_to_none=True)
+            log({"kind": "skipped", "step": step + 1, "reason": skipped})
+            print(f"step {step + 1}: skipped the update ({skipped})", file=sys.stderr)
+            parts = {"loss": float("nan")}
         sched.step()
         step += 1
         if bar is not None:

@@ -143,3 +143,28 @@ def test_v2_validates_on_suites_and_selects_by_their_mean(tmp_path):
     assert val["mAP5"] == pytest.approx(np.mean(parts))
     best = torch.load(out / "best.pt", weights_only=True)
     assert best["val"]["mAP5"] == pytest.approx(val["mAP5"])
+
+
+def test_a_non_finite_gradient_skips_the_update_and_training_goes_on(tmp_path, monkeypatch):
+    import weights_tools.train as T
+
+    class PoisonAtStep2(BCLNetLoss):
+        """A finite loss whose gradient is NaN at step 2 (sqrt at 0 times 0)."""
+
+        def __call__(self, out, ys, virt, step):
+            loss, parts = super().__call__(out, ys, virt, step)
+            if step == 1:  # the second iteration (steps count from 0 here)
+                loss = loss + torch.sqrt(out.E_hat.flatten()[:1] * 0).sum()
+            return loss, parts
+
+    monkeypatch.setattr(T, "BCLNetLoss", PoisonAtStep2)
+    out = tmp_path / "run"
+    res = train(build_parser().parse_args(SMALL + ["--out", str(out), "--iters", "3",
+                                                   "--val-every", "0"]))
+    assert res["step"] == 3
+    rows = [json.loads(x) for x in (out / "log.jsonl").read_text().splitlines()]
+    assert [r for r in rows if r["kind"] == "skipped"] == \
+        [{"kind": "skipped", "step": 2, "reason": "non-finite gradient"}]
+    model = torch.load(out / "last.pt", weights_only=True)["model"]
+    assert all(torch.isfinite(v).all() for v in model.values() if v.is_floating_point())
+    assert np.isfinite([r["loss"] for r in rows if r["kind"] == "train" and r["step"] == 3])
