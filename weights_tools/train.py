@@ -147,14 +147,23 @@ _RESUME_NEUTRAL = {"resume", "out", "threads", "no_progress", "log_every", "ckpt
                    "time_limit", "stop_after", "pool_workers", "pool_pairs", "device"}
 
 
-def resume_changes(saved: dict, args: argparse.Namespace) -> dict:
-    """``{name: [checkpoint value, this run's value]}`` for training settings a resume changes."""
+def resume_changes(saved: dict, args: argparse.Namespace, defaults: dict | None = None) -> dict:
+    """``{name: [checkpoint value, this run's value]}`` for training settings a resume changes.
+
+    A setting the checkpoint predates counts as its ``defaults`` value (the flag did not exist,
+    so the run behaved as its default); without ``defaults`` such settings are not compared.
+    """
     now = {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()}
     out = {}
     for k, v in now.items():
-        if k.startswith("_") or k in _RESUME_NEUTRAL or k not in saved:
+        if k.startswith("_") or k in _RESUME_NEUTRAL:
             continue
-        old = saved[k]
+        if k in saved:
+            old = saved[k]
+        elif defaults is not None and k in defaults:
+            old = defaults[k]
+        else:
+            continue
         if (list(old) if isinstance(old, (list, tuple)) else old) != \
                 (list(v) if isinstance(v, (list, tuple)) else v):
             out[k] = [old, v]
@@ -191,6 +200,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="v2: N per batch, log-uniform")
     p.add_argument("--rendered-share", type=float, default=0.5,
                    help="v2: fraction of pairs taken from the rendered pool (once it has pairs)")
+    p.add_argument("--v1-share", type=float, default=0.0,
+                   help="v2: fraction of pairs replaying v1's generator (keeps what v1 knew)")
     p.add_argument("--pool-dir", type=Path, help="v2: rendered pool directory")
     p.add_argument("--pool-pairs", type=int, default=0,
                    help="v2: fill the pool up to this many pairs in the background")
@@ -343,7 +354,8 @@ def train(args: argparse.Namespace) -> dict:
                                  "to fill it")
             pool = PoolReader(args.pool_dir)
             pool.refresh(ckpt.get("pool_size", 0) if ckpt else None)
-        mix = MixConfig(n_range=tuple(args.n_range), rendered_share=args.rendered_share)
+        mix = MixConfig(n_range=tuple(args.n_range), rendered_share=args.rendered_share,
+                        v1_share=args.v1_share)
         if args.compile is None:  # N changes every batch: a compiled step would keep recompiling
             args.compile = False
         draw = v2_source(args.batch, mix, pool)
@@ -378,7 +390,7 @@ def train(args: argparse.Namespace) -> dict:
 
     elapsed0 = float(ckpt["args"].get("_elapsed", 0.0)) if ckpt else 0.0
     if ckpt:  # a resume with other settings starts a new phase of the run: say so in the log
-        changed = resume_changes(ckpt["args"], args)
+        changed = resume_changes(ckpt["args"], args, vars(build_parser().parse_args([])))
         log({"kind": "resume", "step": step, "time": elapsed0, "changed": changed})
         if changed:
             print(f"resuming at step {step} with changed settings: {changed}", file=sys.stderr)

@@ -17,7 +17,11 @@ rendered textured scenes), and per batch one ``N``:
   rendered pairs get the same two styles from their SIFT ratios (``nn``: all matches;
   ``ratio``: Lowe ratio below U(0.7, 0.9), topped up with the next-best ratios if fewer than
   ``N`` survive);
-* ``N`` log-uniform in 256-4000, shared by the batch.
+* ``N`` log-uniform in 256-4000, shared by the batch;
+* optionally (``MixConfig.v1_share``) a share of *v1 replay* pairs: the v1 generator unchanged
+  (:class:`SyntheticConfig` defaults: outdoor, FOV 40-100 deg, 640x480), the distribution the
+  shipped v1 weights learned and the ``synthetic-v1`` suite tests. Fine-tuning v1 on the v2 mix
+  alone lost ground there (docs/failure_analysis.md); replaying it keeps what v1 knew.
 
 Labels are exact: ``ys`` is the squared symmetric epipolar distance under the true ``E``
 (normalised coordinates, inlier if ``< 1e-4``), for geometric and rendered pairs alike.
@@ -106,6 +110,9 @@ class MixConfig:
     ratio_test_range: tuple[float, float] = (0.7, 0.9)
     #: resampling attempts when a geometric draw fails (SyntheticGenerationError)
     max_attempts: int = 4
+    #: probability that a pair slot replays v1's generator (drawn before the rendered / geometric
+    #: choice; 0 consumes no random numbers, so older runs resume bit for bit)
+    v1_share: float = 0.0
 
     def __post_init__(self):
         for f in dataclasses.fields(self):
@@ -116,7 +123,7 @@ class MixConfig:
         if not (len(self.n_range) == 2 and 8 <= lo <= hi):
             raise ValueError(f"MixConfig.n_range must be (lo, hi) with 8 <= lo <= hi, got "
                              f"{self.n_range}")
-        for name in ("rendered_share", "ratio_style_prob"):
+        for name in ("rendered_share", "ratio_style_prob", "v1_share"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"MixConfig.{name} must be in [0, 1], got {getattr(self, name)}")
         w = self.scenario_weights
@@ -165,6 +172,13 @@ def _geometric(rng, cfg: MixConfig, n: int) -> dict:
     raise SyntheticGenerationError(f"v2 mix: {cfg.max_attempts} geometric draws failed: {err}")
 
 
+def _v1_replay(rng, n: int) -> dict:
+    """One pair of the v1 generator (``SyntheticConfig`` defaults) at ``N = n``."""
+    p = generate_pair(rng, SyntheticConfig(n_points=int(n)))
+    return {"xs": p.xs, "ys": p.ys, "R": p.R, "t": p.t, "source": "geo:v1:nn",
+            "f": 0.25 * (p.K1[0, 0] + p.K1[1, 1] + p.K2[0, 0] + p.K2[1, 1])}
+
+
 def _select_rendered(rng, rec: dict, cfg: MixConfig, n: int) -> dict:
     """``n`` matches of one pool pair in the chosen matching style."""
     m = len(rec["ys"])
@@ -200,8 +214,8 @@ def sample_v2_batch(rng: np.random.Generator, batch_size: int, config: MixConfig
 
     Returns:
         ``xs`` (B, N, 4) float32, ``ys`` (B, N) float32, ``R`` (B, 3, 3), ``t`` (B, 3),
-        ``E`` (B, 3, 3) float32, ``sources`` list of B strings (``geo:scenario:style`` or
-        ``rendered:scene:style``), ``n_rendered`` int, ``n_repeated`` int (matches repeated to
+        ``E`` (B, 3, 3) float32, ``sources`` list of B strings (``geo:scenario:style``, ``geo:v1:nn``
+        or ``rendered:scene:style``), ``n_rendered`` int, ``n_repeated`` int (matches repeated to
         fill short rendered pairs).
     """
     from .synthetic import essential_from_motion
@@ -213,7 +227,9 @@ def sample_v2_batch(rng: np.random.Generator, batch_size: int, config: MixConfig
     size = 0 if pool is None else int(pool.size)
     pairs = []
     for _ in range(int(batch_size)):
-        if size > 0 and rng.random() < cfg.rendered_share:
+        if cfg.v1_share > 0 and rng.random() < cfg.v1_share:
+            pairs.append(_v1_replay(rng, n))
+        elif size > 0 and rng.random() < cfg.rendered_share:
             pairs.append(_select_rendered(rng, pool.get(int(rng.integers(size))), cfg, n))
         else:
             pairs.append(_geometric(rng, cfg, n))

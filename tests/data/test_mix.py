@@ -225,3 +225,34 @@ def test_empty_pool_means_geometric_pairs_only():
     b = sample_v2_batch(np.random.default_rng(0), 3, MixConfig(rendered_share=1.0,
                                                                 n_range=(64, 64)), pool=pool)
     assert b["n_rendered"] == 0 and b["xs"].shape == (3, 64, 4)
+
+
+def test_v1_replay_share_draws_v1_pairs_and_zero_changes_nothing():
+    pool = _FakePool()
+    # share 0 (the default) consumes no random numbers: batches equal those of older runs
+    base = sample_v2_batch(np.random.default_rng(3), 4, MixConfig(n_range=(64, 64)), pool=pool)
+    zero = sample_v2_batch(np.random.default_rng(3), 4, MixConfig(n_range=(64, 64), v1_share=0.0),
+                           pool=pool)
+    np.testing.assert_array_equal(base["xs"], zero["xs"])
+    assert base["sources"] == zero["sources"]
+    # share 1: every slot is a v1-generator pair (even with a pool), same as SyntheticConfig()'s
+    rng = np.random.default_rng(4)
+    b = sample_v2_batch(rng, 3, MixConfig(n_range=(80, 80), v1_share=1.0), pool=pool)
+    assert b["sources"] == ["geo:v1:nn"] * 3 and b["n_rendered"] == 0
+    rng = np.random.default_rng(4)
+    sample_n(rng, (80, 80))
+    rng.random()
+    ref = syn.generate_pair(rng, syn.SyntheticConfig(n_points=80))
+    np.testing.assert_array_equal(b["xs"][0], ref.xs.astype(np.float32))
+    x = b["xs"].astype(np.float64)
+    for i in range(3):
+        d = syn.symmetric_epipolar_distance(x[i, :, :2], x[i, :, 2:], b["E"][i])
+        lab = b["ys"][i] < THR
+        assert lab.any() and np.all(d[lab] < 2 * THR)
+    # a share in between mixes the kinds
+    srcs = sum((sample_v2_batch(rng, 8, MixConfig(n_range=(64, 64), v1_share=0.5),
+                                pool=pool)["sources"] for _ in range(6)), [])
+    k = sum(s == "geo:v1:nn" for s in srcs)
+    assert 12 <= k <= 36 and any(s.startswith("rendered") for s in srcs)
+    with pytest.raises(ValueError, match="v1_share"):
+        MixConfig(v1_share=1.5)

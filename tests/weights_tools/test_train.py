@@ -1,3 +1,4 @@
+import argparse
 import json
 
 import numpy as np
@@ -168,3 +169,16 @@ def test_a_non_finite_gradient_skips_the_update_and_training_goes_on(tmp_path, m
     model = torch.load(out / "last.pt", weights_only=True)["model"]
     assert all(torch.isfinite(v).all() for v in model.values() if v.is_floating_point())
     assert np.isfinite([r["loss"] for r in rows if r["kind"] == "train" and r["step"] == 3])
+
+
+def test_resume_changes_compares_settings_a_checkpoint_predates_with_their_default():
+    from weights_tools.train import resume_changes
+
+    saved = {"n_range": [256, 2000], "iters": 10}     # written before --v1-share existed
+    now = argparse.Namespace(n_range=(256, 2000), iters=10, v1_share=0.25, threads=2)
+    defaults = vars(build_parser().parse_args([]))
+    assert resume_changes(saved, now, defaults) == {"v1_share": [0.0, 0.25]}
+    now.v1_share = 0.0                                  # the default: the run did just that
+    assert resume_changes(saved, now, defaults) == {}
+    now.v1_share = 0.25
+    assert resume_changes(saved, now) == {}             # without defaults: not compared
