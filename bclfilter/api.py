@@ -69,7 +69,7 @@ from .model import BCLNet
 from .model.precision import check_precision
 from .pipeline import (CANDIDATES, DEFAULT_BACKEND, PipelineResult, PixelFrameBackend,
                        essential_projection, estimate_normalized_batch, verify)
-from .weights import ENV_VAR, WeightsError, default_weights_path, load_model
+from .weights import ENV_VAR, WeightsError, default_weights_path, load_model, resolve_weights
 
 __all__ = ["BCLFilter", "BCLFilterWarning", "filter_matches", "find_essential_bcl",
            "intrinsics_from_image_size"]
@@ -355,8 +355,9 @@ class BCLFilter:
                 model.set_precision(precision)
             self.model, self.weights = model, "given model"
         elif weights is not None:
-            self.model, self.weights = load_model(weights, device=device or "auto",
-                                                  precision=precision or "auto"), str(weights)
+            self.model = load_model(weights, device=device or "auto",
+                                    precision=precision or "auto")
+            self.weights = str(resolve_weights(weights))  # a shipped name -> its file
         else:
             path = default_weights_path()
             try:

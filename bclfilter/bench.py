@@ -553,8 +553,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.add_argument("--max-iters", type=int, default=1000,
                         help="RANSAC iterations (default 1000, as cv2.findEssentialMat)")
     parser.add_argument("--weights", default=None,
-                        help="BCLNet weights file (default: $BCLFILTER_WEIGHTS or the "
-                             "shipped weights)")
+                        help="BCLNet weights file or shipped name such as v1 (default: "
+                             "$BCLFILTER_WEIGHTS or the shipped default)")
     parser.add_argument("--random-weights", action="store_true",
                         help="if no weights are available, run BCLNet with random weights "
                              "(rows are labelled RANDOM WEIGHTS)")

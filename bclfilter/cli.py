@@ -503,8 +503,8 @@ def _network_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--refine", choices=_REFINE_CHOICES, default="poselib",
                    help="robust estimator after the network (default: poselib, the library's "
                         "default path; 'none': network only)")
-    p.add_argument("--weights", help="BCLNet weights file (default: shipped / "
-                                     "$BCLFILTER_WEIGHTS)")
+    p.add_argument("--weights", help="BCLNet weights file or shipped name (v1; default: the "
+                                     "shipped default / $BCLFILTER_WEIGHTS)")
     p.add_argument("--random-weights", action="store_true",
                    help="run the UNTRAINED network (seeded by --seed), clearly labelled")
     p.add_argument("--max-iters", type=int, default=10000,
@@ -564,8 +564,8 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("--format", choices=("onnx", "torchscript"), required=True)
     exp.add_argument("--out", required=True, help="file to write")
     exp.add_argument("--precision", choices=("fp32", "fp16"), default="fp32")
-    exp.add_argument("--weights", help="BCLNet weights file (default: shipped / "
-                                       "$BCLFILTER_WEIGHTS)")
+    exp.add_argument("--weights", help="BCLNet weights file or shipped name (default: the "
+                                       "shipped default / $BCLFILTER_WEIGHTS)")
     exp.add_argument("--opset", type=int, default=18, help="ONNX opset (>= 17)")
     exp.set_defaults(func=_export)
     parser.add_argument("--version", action="version",

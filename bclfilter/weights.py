@@ -3,6 +3,7 @@
     model = bclfilter.load_model()                   # shipped weights (see the model card)
     model = bclfilter.load_model("my_run/best.pt")   # a checkpoint of weights_tools/train.py
     model = bclfilter.load_model("official.pth")     # the authors' checkpoint, converted
+    model = bclfilter.load_model("v1")               # a shipped version by name (SHIPPED)
 
 Files are read with ``torch.load(weights_only=True)`` and loaded with strict keys. Accepted
 contents: a bare state dict (bclfilter or official key names, fp16 or fp32), or a dict holding
@@ -26,12 +27,16 @@ import torch
 from .devices import resolve_device
 from .model import BCLNet, BCLNetConfig, from_official
 
-__all__ = ["DEFAULT_WEIGHTS", "ENV_VAR", "WeightsError", "default_weights_path",
-           "load_model", "load_state_dict", "state_digest"]
+__all__ = ["DEFAULT_WEIGHTS", "ENV_VAR", "SHIPPED", "WeightsError", "default_weights_path",
+           "load_model", "load_state_dict", "resolve_weights", "state_digest"]
 
-#: The weights shipped in the package (trained by bclfilter on generated data; model card
-#: next to the file).
-DEFAULT_WEIGHTS = Path(__file__).parent / "weights" / "bclnet_outdoor_synth_v1.pt"
+_WEIGHTS_DIR = Path(__file__).parent / "weights"
+#: Weights shipped in the package, by short name (trained by bclfilter on generated data; the
+#: model card next to the files describes each). ``load_model("v1")``, ``--weights v1`` and
+#: ``BCLFILTER_WEIGHTS=v1`` accept these names and the files' stems.
+SHIPPED: dict[str, str] = {"v1": "bclnet_outdoor_synth_v1.pt"}
+#: The default of the shipped ones.
+DEFAULT_WEIGHTS = _WEIGHTS_DIR / SHIPPED["v1"]
 #: Environment variable that overrides the default weights file.
 ENV_VAR = "BCLFILTER_WEIGHTS"
 
@@ -40,10 +45,30 @@ class WeightsError(ValueError):
     """A weights file is missing, corrupt, or does not fit the model."""
 
 
+def _shipped_paths() -> set[Path]:
+    return {(_WEIGHTS_DIR / f).resolve() for f in SHIPPED.values()} | {DEFAULT_WEIGHTS.resolve()}
+
+
+def resolve_weights(spec: str | os.PathLike) -> Path:
+    """The file a weights argument names: a shipped name (``"v1"``, a key of ``SHIPPED``, or a
+    shipped file's stem such as ``"bclnet_outdoor_synth_v1"``) or else a path, unchanged.
+
+    A path that is also a shipped name is taken as the shipped file only when no such file
+    exists in the working directory.
+    """
+    if isinstance(spec, str) and spec and os.sep not in spec and "/" not in spec \
+            and not Path(spec).exists():
+        stems = {Path(f).stem: f for f in SHIPPED.values()}
+        name = SHIPPED.get(spec) or stems.get(spec)
+        if name is not None:
+            return _WEIGHTS_DIR / name
+    return Path(spec)
+
+
 def default_weights_path() -> Path:
-    """``$BCLFILTER_WEIGHTS`` if set, else the shipped ``DEFAULT_WEIGHTS``."""
+    """``$BCLFILTER_WEIGHTS`` (a path or a shipped name) if set, else ``DEFAULT_WEIGHTS``."""
     env = os.environ.get(ENV_VAR)
-    return Path(env) if env else DEFAULT_WEIGHTS
+    return resolve_weights(env) if env else DEFAULT_WEIGHTS
 
 
 def state_digest(state: dict[str, torch.Tensor]) -> str:
@@ -62,7 +87,10 @@ def _check_is_regular_file(path: Path) -> None:
     try:
         mode = os.stat(path).st_mode
     except FileNotFoundError:
-        raise WeightsError(f"weights file not found: {path}") from None
+        hint = ""
+        if os.sep not in str(path) and "/" not in str(path) and not path.suffix:
+            hint = f" (not a shipped name either; those are {', '.join(sorted(SHIPPED))})"
+        raise WeightsError(f"weights file not found: {path}{hint}") from None
     except OSError as exc:
         raise WeightsError(f"cannot access weights file {path}: {exc}") from None
     if stat.S_ISDIR(mode):
@@ -80,7 +108,7 @@ def _check_is_regular_file(path: Path) -> None:
 def _check_integrity(path: Path, state: dict[str, torch.Tensor], meta: dict) -> None:
     expected = meta.get("sha256")
     if expected is None:
-        if path.resolve() == DEFAULT_WEIGHTS.resolve():
+        if path.resolve() in _shipped_paths():
             raise WeightsError(f"{path}: the shipped weights file carries no SHA-256 digest; "
                                f"the install is damaged (reinstall bclfilter)")
     elif not isinstance(expected, str) or state_digest(state) != expected:
@@ -137,7 +165,8 @@ def load_model(path: str | os.PathLike | None = None, *, device: str | torch.dev
     """A BCLNet in eval mode with weights loaded strictly, as float32.
 
     Args:
-        path: weights file; default ``$BCLFILTER_WEIGHTS`` or the shipped file.
+        path: weights file or shipped name (``"v1"``, see ``SHIPPED``); default
+            ``$BCLFILTER_WEIGHTS`` or the shipped default.
         device: where to put the model (default CPU; ``"auto"``, ``"cuda:1"``, ... as in
             ``bclfilter.devices.resolve_device``).
         config: model config; default: outdoor, with the cluster count read from the weights.
@@ -151,7 +180,7 @@ def load_model(path: str | os.PathLike | None = None, *, device: str | torch.dev
     if config is not None and not isinstance(config, BCLNetConfig):
         raise TypeError(f"config must be a BCLNetConfig or None, got {type(config).__name__} "
                         f"{config!r}")
-    path = Path(path) if path is not None else default_weights_path()
+    path = resolve_weights(path) if path is not None else default_weights_path()
     state, meta = load_state_dict(path)
     if config is None:
         cfg = meta.get("config") or {}

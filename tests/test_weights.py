@@ -1,5 +1,7 @@
 """The shipped weights: present, strict to load, overridable, and better than random."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -49,6 +51,32 @@ def test_env_var_and_path_override(tmp_path, monkeypatch):
     assert default_weights_path() == DEFAULT_WEIGHTS
     assert torch.equal(load_model(path).state_dict()["pruning_1.head_linear.bias"],
                        other.state_dict()["pruning_1.head_linear.bias"])
+
+
+def test_shipped_versions_load_by_name(tmp_path, monkeypatch):
+    from bclfilter.weights import SHIPPED, resolve_weights
+
+    assert "v1" in SHIPPED
+    for name, file in SHIPPED.items():
+        path = resolve_weights(name)
+        assert path.name == file and path.is_file()
+        assert resolve_weights(Path(file).stem) == path
+        by_name, by_path = load_model(name), load_model(path)
+        for k, v in by_path.state_dict().items():
+            assert torch.equal(by_name.state_dict()[k], v)
+    v1 = load_model("v1").state_dict()
+    monkeypatch.setenv(ENV_VAR, "v1")                   # the environment variable takes names
+    assert default_weights_path() == resolve_weights("v1")
+    assert torch.equal(load_model().state_dict()["pruning_1.head_linear.bias"],
+                       v1["pruning_1.head_linear.bias"])
+    monkeypatch.delenv(ENV_VAR)
+    # a file of that name in the working directory wins over the shipped name
+    monkeypatch.chdir(tmp_path)
+    torch.save(BCLNet(BCLNetConfig()).state_dict(), tmp_path / "v1")
+    assert resolve_weights("v1") == Path("v1")
+    # an unknown name fails and lists the shipped names
+    with pytest.raises(WeightsError, match=r"not found: v9 \(not a shipped name.*v1"):
+        load_model("v9")
 
 
 def test_corrupt_missing_and_mismatched_files_raise(tmp_path):

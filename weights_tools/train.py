@@ -119,7 +119,9 @@ def lr_lambda(total: int, warmup: int, final_frac: float) -> Callable[[int], flo
 def load_init_weights(model: BCLNet, path: str) -> None:
     """Load our layout (a state dict, a training checkpoint, or a shipped fp16 file) or the
     official layout (``{'state_dict': ...}`` with ``ds_0.`` keys), strictly."""
-    obj = torch.load(path, map_location="cpu", weights_only=True)
+    from bclfilter.weights import resolve_weights
+
+    obj = torch.load(resolve_weights(path), map_location="cpu", weights_only=True)
     state = obj.get("model", obj.get("state_dict", obj)) if isinstance(obj, dict) else obj
     keys = list(state)
     if any(k.startswith(("ds_0.", "module.ds_0.")) for k in keys):
