@@ -13,7 +13,8 @@ Methods: ``poselib`` (PoseLib alone), ``magsac`` (cv2 USAC_MAGSAC on pixels), ``
 (``bclfilter.find_essential_bcl`` with no method: coordinates only), ``default-kp``
 (``bclfilter.filter_matches`` with cv2.KeyPoints and the DMatch lists), ``adalam+poselib``,
 ``adalam+magsac`` (kornia AdaLAM on the putative matches, then the estimator), ``bcl+magsac``
-(``method=cv2.USAC_MAGSAC``), ``v1`` (the 0.1.0 path: MAGSAC on the kept N/4).
+(``method=cv2.USAC_MAGSAC``), ``v1`` (the 0.1.0 path: MAGSAC on the kept N/4), ``network``
+(the network alone: ``refine=None``, its weighted eight-point E).
 """
 
 from __future__ import annotations
@@ -141,6 +142,8 @@ def run_method(method: str, p):
     elif method == "v1":
         kw["method"] = cv2.USAC_MAGSAC
         kw["refine"] = "magsac"
+    elif method == "network":
+        kw["refine"] = None
     if method in ("default-kp", "default-kp-adalam"):
         kp1, kp2 = keypoints(p["fi"]), keypoints(p["fj"])
         # the knnMatch lists (k=2) as a user has them: distances and second-neighbour ratios

@@ -1,0 +1,143 @@
+"""Measure one weights file on every suite issue 10 (weights v2) judges, and compare two files.
+
+    python -m weights_tools.evaluate_weights v1 --out runs/eval/v1          # or a path
+    python -m weights_tools.evaluate_weights runs/v2/best_fp16.pt --out runs/eval/v2
+    python -m weights_tools.evaluate_weights --compare runs/eval/v1 runs/eval/v2
+
+The measurement runs, each in its own process on one thread (``OMP_NUM_THREADS=1``, the
+weights passed as ``--weights`` / ``$BCLFILTER_WEIGHTS``):
+
+* ``bclfilter bench --suite synthetic-v1`` and ``--suite rendered-v1`` with the methods
+  ``bcl`` (network only) and ``default``, 1 px, ``--max-iters 10000``;
+* ``benchmarks/strecha_estimation.py`` on the real Strecha scenes of a developer's checkout
+  (``../shared/data/strecha``; validation only, never trained on): gaps 2-4 plain nearest
+  neighbour and Lowe ratio 0.8 (``network``, ``default``, ``default-kp``), gaps 5-6 plain NN
+  (``default``, ``default-kp``).
+
+Each writes its own file under ``--out`` (``synthetic-v1.json``, ``rendered-v1.json``,
+``strecha_*.json``) and ``summary.json`` gathers ``{row: {"mAP5": .., "median": ..}}``.
+``--compare A B`` prints the rows side by side and the shipping rule of issue 10: B may
+replace A as the default only if no synthetic-v1 / rendered-v1 bucket of the default path and
+no Strecha row of the default paths is worse (mAP5; ties allowed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+#: (file stem, command arguments after the interpreter) of each measurement
+def _jobs(weights: str, out: Path) -> list[tuple[str, list[str]]]:
+    bench = [sys.executable, "-m", "bclfilter.cli", "bench", "--methods", "bcl,default",
+             "--max-iters", "10000", "--threads", "1", "--weights", weights]
+    strecha = [sys.executable, str(ROOT / "benchmarks" / "strecha_estimation.py")]
+    return [
+        ("synthetic-v1", bench + ["--suite", "synthetic-v1", "--json", str(out / "synthetic-v1.json")]),
+        ("rendered-v1", bench + ["--suite", "rendered-v1", "--json", str(out / "rendered-v1.json")]),
+        ("strecha_gaps234_nn", strecha + ["--gaps", "2,3,4", "--match", "nn", "--methods",
+                                          "network,default,default-kp"]),
+        ("strecha_gaps234_ratio", strecha + ["--gaps", "2,3,4", "--match", "ratio", "--methods",
+                                             "network,default,default-kp"]),
+        ("strecha_gaps56_nn", strecha + ["--gaps", "5,6", "--match", "nn", "--methods",
+                                         "default,default-kp"]),
+    ]
+
+
+def measure(weights: str, out: Path) -> dict:
+    """Run every job for ``weights``; returns (and writes) the summary."""
+    out.mkdir(parents=True, exist_ok=True)
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "BCLFILTER_WEIGHTS": weights}
+    timings = {}
+    for stem, cmd in _jobs(weights, out):
+        if stem.startswith("strecha"):
+            cmd = cmd + ["--json", str(out / f"{stem}.json")]
+        t0 = time.time()
+        res = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True)
+        (out / f"{stem}.log").write_text(res.stdout + res.stderr)
+        if res.returncode != 0:
+            raise RuntimeError(f"{stem} failed (exit {res.returncode}); see {out / stem}.log:\n"
+                               f"{res.stderr[-2000:]}")
+        timings[stem] = round(time.time() - t0, 1)
+        print(f"{stem}: {timings[stem]} s", flush=True)
+    summary = {"weights": weights, "rows": summarise(out), "seconds": timings,
+               "when": time.strftime("%Y-%m-%d %H:%M:%S %Z")}
+    (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    return summary
+
+
+def summarise(out: Path) -> dict:
+    """``{row name: {"mAP5", "median"}}`` from the files a :func:`measure` wrote."""
+    rows: dict[str, dict] = {}
+    for suite in ("synthetic-v1", "rendered-v1"):
+        res = json.loads((out / f"{suite}.json").read_text())
+        for method, by_bucket in res["results"].items():
+            for bucket, r in by_bucket.items():
+                if r.get("num_pairs", 0):
+                    rows[f"{suite} {method} {bucket}"] = {
+                        "mAP5": round(100 * r["mAP5"], 2), "median": r.get("median_err_R"),
+                        "pairs": r["num_pairs"]}
+    for f in sorted(out.glob("strecha_*.json")):
+        for method, r in json.loads(f.read_text()).items():
+            rows[f"{f.stem} {method}"] = {"mAP5": round(r["mAP5"], 2),
+                                          "median": round(r["median"], 3),
+                                          "pairs": len(r["errs"])}
+    return rows
+
+
+def _gated(row: str) -> bool:
+    """Rows of the shipping rule: the default paths, every bucket, every Strecha row."""
+    return (" default " in f"{row} " or row.endswith(" default-kp")) and not row.endswith(" all")
+
+
+def compare(a: Path, b: Path) -> tuple[str, bool]:
+    """Markdown table ``A | B | B - A`` and whether B passes the shipping rule against A."""
+    ra = json.loads((a / "summary.json").read_text())["rows"]
+    rb = json.loads((b / "summary.json").read_text())["rows"]
+    lines = [f"| row | {a.name} mAP5 / med | {b.name} mAP5 / med | diff | gated |",
+             "|---|---|---|---|---|"]
+    ok = True
+    for row in ra:
+        if row not in rb:
+            continue
+        x, y = ra[row], rb[row]
+        d = y["mAP5"] - x["mAP5"]
+        gated = _gated(row)
+        worse = gated and d < -1e-9
+        ok &= not worse
+        med = lambda r: "-" if r["median"] is None else f"{r['median']:.2f}"  # noqa: E731
+        lines.append(f"| {row} | {x['mAP5']:.1f} / {med(x)} | {y['mAP5']:.1f} / {med(y)} | "
+                     f"{d:+.1f}{' WORSE' if worse else ''} | {'yes' if gated else ''} |")
+    lines.append("")
+    lines.append(f"shipping rule (no gated row worse): {'PASS' if ok else 'FAIL'}")
+    return "\n".join(lines), ok
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m weights_tools.evaluate_weights",
+                                 description=__doc__.splitlines()[0])
+    ap.add_argument("weights", nargs="?", help="weights file or shipped name (v1, ...)")
+    ap.add_argument("--out", type=Path, help="directory for the results")
+    ap.add_argument("--compare", nargs=2, type=Path, metavar=("A", "B"),
+                    help="two --out directories: print them side by side and the rule")
+    args = ap.parse_args(argv)
+    if args.compare:
+        text, ok = compare(*args.compare)
+        print(text)
+        return 0 if ok else 1
+    if not args.weights or not args.out:
+        ap.error("give WEIGHTS and --out (or --compare A B)")
+    summary = measure(args.weights, args.out)
+    for row, r in summary["rows"].items():
+        print(f"{row:45s} mAP5 {r['mAP5']:6.2f}  median {r['median']}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
