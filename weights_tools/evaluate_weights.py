@@ -7,8 +7,8 @@
 The measurement runs, each in its own process on one thread (``OMP_NUM_THREADS=1``, the
 weights passed as ``--weights`` / ``$BCLFILTER_WEIGHTS``):
 
-* ``bclfilter bench --suite synthetic-v1`` and ``--suite rendered-v1`` with the methods
-  ``bcl`` (network only) and ``default``, 1 px, ``--max-iters 10000``;
+* ``bclfilter bench --suite synthetic-v1 --methods default`` and ``--suite rendered-v1
+  --methods bcl,default`` (``bcl``: the network only), 1 px, ``--max-iters 10000``;
 * ``benchmarks/strecha_estimation.py`` on the real Strecha scenes of a developer's checkout
   (``../shared/data/strecha``; validation only, never trained on): gaps 2-4 plain nearest
   neighbour and Lowe ratio 0.8 (``network``, ``default``, ``default-kp``), gaps 5-6 plain NN
@@ -33,14 +33,17 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 
-#: (file stem, command arguments after the interpreter) of each measurement
+
 def _jobs(weights: str, out: Path) -> list[tuple[str, list[str]]]:
-    bench = [sys.executable, "-m", "bclfilter.cli", "bench", "--methods", "bcl,default",
-             "--max-iters", "10000", "--threads", "1", "--weights", weights]
+    """``(file stem, command)`` of each measurement (the Strecha ones get ``--json`` later)."""
+    bench = [sys.executable, "-m", "bclfilter.cli", "bench", "--max-iters", "10000",
+             "--threads", "1", "--weights", weights]
     strecha = [sys.executable, str(ROOT / "benchmarks" / "strecha_estimation.py")]
     return [
-        ("synthetic-v1", bench + ["--suite", "synthetic-v1", "--json", str(out / "synthetic-v1.json")]),
-        ("rendered-v1", bench + ["--suite", "rendered-v1", "--json", str(out / "rendered-v1.json")]),
+        ("synthetic-v1", bench + ["--suite", "synthetic-v1", "--methods", "default", "--json",
+                                  str(out / "synthetic-v1.json")]),
+        ("rendered-v1", bench + ["--suite", "rendered-v1", "--methods", "bcl,default", "--json",
+                                 str(out / "rendered-v1.json")]),
         ("strecha_gaps234_nn", strecha + ["--gaps", "2,3,4", "--match", "nn", "--methods",
                                           "network,default,default-kp"]),
         ("strecha_gaps234_ratio", strecha + ["--gaps", "2,3,4", "--match", "ratio", "--methods",

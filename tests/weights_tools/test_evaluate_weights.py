@@ -44,5 +44,6 @@ def test_jobs_pass_the_weights_to_every_bench_run(tmp_path):
                          "strecha_gaps234_ratio", "strecha_gaps56_nn"}
     for stem in ("synthetic-v1", "rendered-v1"):
         cmd = jobs[stem]
-        assert cmd[cmd.index("--weights") + 1] == "v1" and "bcl,default" in cmd
+        assert cmd[cmd.index("--weights") + 1] == "v1"
+    assert "bcl,default" in jobs["rendered-v1"] and "default" in jobs["synthetic-v1"]
     assert "network,default,default-kp" in jobs["strecha_gaps234_ratio"]
