@@ -56,6 +56,7 @@ When the network did not run, ``probabilities`` is the 0/1 fallback mask and ``k
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from typing import Sequence, Union
@@ -80,8 +81,16 @@ MIN_INLIERS = 5
 MIN_CANDIDATES = 16
 #: The choices of which points a refinement backend sees (see ``estimate_normalized``).
 CANDIDATES = ("auto", "top", "kept", "verified", "union", "all")
-#: The "top" candidates: the ``max(N / 4, min(N, TOP_MIN))`` best-ranked points.
+#: The "top" candidates: the ``max(N / 4, min(N, TOP_MIN), TOP_VERIFIED * V)`` best-ranked
+#: points (at most N), ``V`` = the points the network's verification accepts (probability
+#: > 0.5). The ``V`` term widens the subset where the network accepts more than N/4: on
+#: high-inlier pairs a confident network's top N/4 can all be true inliers yet crowd into
+#: part of the image (a plane, one object), and a pose fitted to them is off (measured on
+#: rendered-v1's >= 30 % bucket, v2-run weights at step 2550: three pairs at 7-41 deg with the
+#: top 500 at 99-100 % precision, 0.2-2.5 deg with the top 1000). ``TOP_VERIFIED = 0`` is the
+#: former rule.
 TOP_MIN = 400
+TOP_VERIFIED = 1.25
 #: The default estimator (PoseLib's LO-RANSAC, sampling in the network's order); also what the
 #: fallback runs when no estimator was named.
 DEFAULT_BACKEND = "POSELIB"
@@ -402,7 +411,8 @@ def _candidates(mode: str, backend_name: str, n: int, kept, probabilities) -> tu
         else:
             mode = "all" if backend_name == "USAC_PROSAC" or n < SMALL_N else "kept"
     if mode == "top":
-        k = max(n // 4, min(n, TOP_MIN))
+        k = max(n // 4, min(n, TOP_MIN),
+                min(n, math.ceil(TOP_VERIFIED * int(np.sum(probabilities > 0.5)))))
         cand = np.sort(np.argsort(-probabilities, kind="stable")[:k])
     elif mode == "kept":
         cand = np.sort(kept)
