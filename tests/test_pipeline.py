@@ -220,3 +220,22 @@ def test_pixel_frame_backend_failure_is_reported():
     est = PixelFrameBackend("USAC_MAGSAC", 500.0).estimate(np.zeros((3, 2)), np.zeros((3, 2)),
                                                            1e-3)
     assert not est.ok and "at least 5" in est.error and est.E is None
+
+
+def test_top_candidates_widen_to_the_network_verified_count(monkeypatch):
+    import bclfilter.pipeline as pipeline
+
+    n, kept = 2000, np.arange(500)
+    rng = np.random.default_rng(0)
+    for accepted, want in ((100, 500), (480, 600), (900, 1125), (1900, 2000)):
+        prob = rng.uniform(0.0, 0.5, n)
+        top = rng.choice(n, accepted, replace=False)
+        prob[top] = rng.uniform(0.51, 1.0, accepted)
+        mode, cand = pipeline._candidates("auto", "POSELIB", n, kept, prob)
+        assert mode == "top" and len(cand) == want
+        # the best-ranked ones, every accepted point among them
+        assert np.all(prob[cand].min() >= np.delete(prob, cand).max(initial=0.0))
+        assert np.isin(top, cand).all()
+    monkeypatch.setattr(pipeline, "TOP_VERIFIED", 0.0)            # the former rule: N / 4
+    assert len(pipeline._candidates("top", "POSELIB", n, kept, prob)[1]) == 500
+    assert len(pipeline._candidates("top", "POSELIB", 300, kept[:75], prob[:300])[1]) == 300
