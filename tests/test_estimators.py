@@ -50,8 +50,10 @@ def oracle(p):
     return RankNet(lambda x: np.where(p.is_inlier, 0.9, 0.1))
 
 
-def random_order(seed=0):
-    return RankNet(lambda x: np.random.default_rng(seed).uniform(size=len(x)))
+def random_order(seed=0, high=1.0):
+    """Random probabilities in [0, high) (below 0.5: the verification accepts none, so the
+    PoseLib subset is the plain top max(N/4, 400))."""
+    return RankNet(lambda x: np.random.default_rng(seed).uniform(high=high, size=len(x)))
 
 
 @pytest.fixture(autouse=True)
@@ -80,8 +82,11 @@ def test_default_sees_the_best_ranked_subset():
     p, x1, x2, th, f = _pair(2, n=2000)
     r = estimate_normalized(oracle(p), x1, x2, th, focal=f)
     assert r.backend == "BCLNET+POSELIB"
-    assert len(r.candidates) == max(2000 // 4, pipeline.TOP_MIN)
-    assert p.is_inlier[r.candidates].mean() > 0.95  # the oracle's best-ranked points
+    accepted = np.flatnonzero(r.probabilities > 0.5)
+    assert len(r.candidates) == min(2000, max(2000 // 4, pipeline.TOP_MIN,
+                                              int(np.ceil(pipeline.TOP_VERIFIED * len(accepted)))))
+    assert np.isin(accepted, r.candidates).all()   # the oracle's best-ranked points
+    assert p.is_inlier[accepted].mean() > 0.95
 
 
 def test_refit_is_at_least_as_accurate_on_noiseless_data():
@@ -97,7 +102,7 @@ def test_refit_is_at_least_as_accurate_on_noiseless_data():
 
 def test_never_worse_on_a_random_order_network():
     p, x1, x2, th, f = _pair(4, n=600, inlier_ratio=0.35)
-    r = estimate_normalized(random_order(), x1, x2, th, focal=f)
+    r = estimate_normalized(random_order(high=0.5), x1, x2, th, focal=f)
     assert r.selection is not None and "ranking" in r.selection["reason"]
     plain = estimate_normalized(None, x1, x2, th, focal=f)  # the estimator alone
     assert msac_score(r.E, x1, x2, th) <= msac_score(plain.E, x1, x2, th) * 1.05
@@ -112,9 +117,10 @@ def test_never_worse_on_a_high_inlier_set():
     assert rot_err(r, p) < 1.0
 
 
-def adversarial(p):
-    """Ranks every outlier above every inlier (the guided model sees outliers only)."""
-    return RankNet(lambda x: np.where(p.is_inlier, 0.1, 0.9))
+def adversarial(p, outlier_score=0.45):
+    """Ranks every outlier above every inlier (the guided model sees outliers only, as long as
+    the verification accepts none: ``outlier_score`` < 0.5)."""
+    return RankNet(lambda x: np.where(p.is_inlier, 0.1, outlier_score))
 
 
 def test_a_suspect_guided_model_yields_to_clearly_more_support(monkeypatch):
@@ -126,6 +132,12 @@ def test_a_suspect_guided_model_yields_to_clearly_more_support(monkeypatch):
     monkeypatch.setattr(pipeline, "LOW_RATIO_MARGIN", 1e9)
     r = estimate_normalized(adversarial(p), x1, x2, th, focal=f)
     assert r.selection["kept"] == "guided"
+    # a confidently adversarial network (accepts every outlier): the widened subset holds
+    # inliers too, the ranking check sees through it and the pose is still right
+    monkeypatch.undo()
+    r = estimate_normalized(adversarial(p, 0.9), x1, x2, th, focal=f)
+    assert r.selection is not None and "ranking" in r.selection["reason"]
+    assert r.selection["kept"] == "plain" and rot_err(r, p) < 2.0
 
 
 def test_ordering_check_reasons():
