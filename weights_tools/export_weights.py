@@ -28,17 +28,25 @@ from bclfilter.model import BCLNet, BCLNetConfig
 from bclfilter.weights import load_model, state_digest
 
 
-def export(checkpoint: Path, out: Path, log: Path | None = None, note: str = "") -> dict:
-    """Write ``out`` from ``checkpoint`` (a ``best.pt`` / ``last.pt`` of weights_tools.train).
+def export(checkpoint: Path, out: Path, log: Path | None = None, note: str = "",
+           use_ema: bool = False) -> dict:
+    """Write ``out`` from ``checkpoint`` (a ``best.pt`` / ``last.pt`` of weights_tools.train);
+    ``use_ema``: the weight average a ``last.pt`` of a run with ``--ema`` carries.
 
     Returns the metadata written.
     """
     ckpt = torch.load(checkpoint, map_location="cpu", weights_only=True)
     config = BCLNetConfig.from_dict(ckpt["config"])
     model = BCLNet(config)
-    model.load_state_dict(ckpt["model"], strict=True)
+    state = ckpt["model"]
+    if use_ema:
+        if not isinstance(ckpt.get("ema"), dict):
+            raise ValueError(f"{checkpoint} holds no weight average (train with --ema)")
+        state = {**state, **ckpt["ema"]}
+    model.load_state_dict(state, strict=True)
     half = {k: v.half() if v.is_floating_point() else v for k, v in model.state_dict().items()}
-    meta = {"source": str(checkpoint), "step": int(ckpt.get("step", -1)), "note": note}
+    meta = {"source": str(checkpoint), "step": int(ckpt.get("step", -1)), "note": note,
+            "weights": "ema" if use_ema else "model"}
     if isinstance(ckpt.get("val"), dict):
         meta["validation"] = {k: float(v) for k, v in ckpt["val"].items()
                               if isinstance(v, (int, float))}
@@ -93,13 +101,15 @@ def main(argv: list[str] | None = None) -> int:
                    default=Path("bclfilter/weights/bclnet_outdoor_synth_v1.pt"))
     p.add_argument("--log", type=Path, help="the run's log.jsonl (for samples and wall time)")
     p.add_argument("--note", default="")
+    p.add_argument("--ema", action="store_true",
+                   help="export the weight average of a last.pt trained with --ema")
     args = p.parse_args(argv)
     if args.add_digest is not None:
         print(f"{args.add_digest}: sha256 {add_digest(args.add_digest)}")
         return 0
     if args.checkpoint is None:
         p.error("give a checkpoint to export, or --add-digest FILE")
-    meta = export(args.checkpoint, args.out, args.log, args.note)
+    meta = export(args.checkpoint, args.out, args.log, args.note, use_ema=args.ema)
     print(json.dumps(meta, indent=2))
     return 0
 

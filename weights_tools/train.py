@@ -131,9 +131,9 @@ def load_init_weights(model: BCLNet, path: str) -> None:
 
 
 def save_checkpoint(path: Path, model, optim, sched, step: int, rng: np.random.Generator,
-                    best: dict, args: argparse.Namespace) -> None:
+                    best: dict, args: argparse.Namespace, ema: dict | None = None) -> None:
     tmp = path.with_suffix(".tmp")
-    torch.save({"model": model.state_dict(), "optimizer": optim.state_dict(),
+    torch.save({"model": model.state_dict(), "ema": ema, "optimizer": optim.state_dict(),
                 "scheduler": sched.state_dict(), "step": step,
                 "numpy_rng": json.dumps(rng.bit_generator.state),
                 "torch_rng": torch.get_rng_state(), "best": best,
@@ -189,6 +189,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "adds Hartley's weighted normalisation (docs/failure_analysis.md)")
     p.add_argument("--lr", type=float, default=1e-3)
     p.add_argument("--lr-final", type=float, default=0.05, help="final lr as a fraction")
+    p.add_argument("--ema", type=float, default=0.0, metavar="DECAY",
+                   help="keep an exponential moving average of the weights (e.g. 0.999) and "
+                        "validate / select best.pt with it; 0 (default) = off")
     p.add_argument("--warmup", type=int, default=200)
     p.add_argument("--essential-start", type=int, default=None,
                    help="first iteration with the essential loss (default: 4%% of --iters, "
@@ -339,6 +342,14 @@ def train(args: argparse.Namespace) -> dict:
         step, best = ckpt["step"], ckpt["best"]
         rng.bit_generator.state = json.loads(ckpt["numpy_rng"])
         torch.set_rng_state(ckpt["torch_rng"])
+    if not 0.0 <= args.ema < 1.0:
+        raise ValueError(f"--ema must be in [0, 1) (0 = off), got {args.ema}")
+    ema = None
+    if args.ema > 0:  # every floating entry of the state dict: parameters and BN statistics
+        saved = ckpt.get("ema") if ckpt else None
+        ema = ({k: v.clone() for k, v in saved.items()} if saved else
+               {k: v.detach().clone() for k, v in model.state_dict().items()
+                if v.is_floating_point()})
     ess_start = args.essential_start if args.essential_start is not None else \
         BCLNetLoss.for_run(args.iters).essential_start
     loss_fn = BCLNetLoss(essential_start=ess_start)
@@ -372,9 +383,16 @@ def train(args: argparse.Namespace) -> dict:
         with open(log_path, "a") as fh:
             fh.write(json.dumps(row) + "\n")
 
+    def ema_model() -> BCLNet:
+        """A copy of the model holding the averaged weights (integer buffers from the model)."""
+        m = BCLNet(config).to(device)
+        m.load_state_dict({**model.state_dict(), **ema}, strict=True)
+        return m
+
     def validate() -> None:
         nonlocal best
-        per = {name: evaluate_network_only(model, *data, device=device) for name, data in vals}
+        judged = ema_model() if ema is not None else model
+        per = {name: evaluate_network_only(judged, *data, device=device) for name, data in vals}
         if len(per) == 1:
             res = dict(next(iter(per.values())))
         else:  # selection score: mean mAP5 (and F) over the validation suites
@@ -383,10 +401,12 @@ def train(args: argparse.Namespace) -> dict:
                    **{f"{name}/{k}": v for name, r in per.items() for k, v in r.items()}}
         row = {"kind": "val", "step": step, "time": time.time() - t0 + elapsed0,
                "pairs_seen": step * args.batch, **{k: float(v) for k, v in res.items()}}
+        if ema is not None:
+            row["weights"] = f"ema {args.ema}"
         log(row)
         if (res["mAP5"], res["f1"]) > (best["mAP5"], best["f1"]):
             best = row
-            torch.save({"model": model.state_dict(), "config": config.to_dict(),
+            torch.save({"model": judged.state_dict(), "config": config.to_dict(),
                         "step": step, "val": row}, args.out / "best.pt")
         plot_curves(log_path, png)
 
@@ -430,6 +450,11 @@ def train(args: argparse.Namespace) -> dict:
             skipped = f"{type(exc).__name__}: {str(exc).splitlines()[0]}"
         if skipped is None:
             optim.step()
+            if ema is not None:
+                with torch.no_grad():
+                    for k, v in model.state_dict().items():
+                        if k in ema:
+                            ema[k].mul_(args.ema).add_(v.detach(), alpha=1.0 - args.ema)
         else:  # a bad batch must not poison the weights: no update, the schedule moves on
             optim.zero_grad(set_to_none=True)
             log({"kind": "skipped", "step": step + 1, "reason": skipped})
@@ -459,7 +484,7 @@ def train(args: argparse.Namespace) -> dict:
         timed_out = timed_out or (args.stop_after is not None and step >= args.stop_after)
         if step % args.ckpt_every == 0 or step == args.iters or timed_out:
             args._elapsed = time.time() - t0 + elapsed0
-            save_checkpoint(args.out / "last.pt", model, optim, sched, step, rng, best, args)
+            save_checkpoint(args.out / "last.pt", model, optim, sched, step, rng, best, args, ema)
         if timed_out:
             stopped_early = True
             break

@@ -182,3 +182,49 @@ def test_resume_changes_compares_settings_a_checkpoint_predates_with_their_defau
     assert resume_changes(saved, now, defaults) == {}
     now.v1_share = 0.25
     assert resume_changes(saved, now) == {}             # without defaults: not compared
+
+
+def test_ema_averages_every_floating_entry_resumes_exactly_and_is_what_validation_saves(tmp_path):
+    from weights_tools.export_weights import export
+
+    d = 0.25
+    args = SMALL + ["--iters", "1", "--val-every", "1", "--ema", str(d)]
+    out = tmp_path / "one"
+    train(build_parser().parse_args(args + ["--out", str(out)]))
+    torch.manual_seed(0)                                 # the run's initial weights (--seed 0)
+    w0 = BCLNet(BCLNetConfig(clusters=8)).state_dict()
+    ck = torch.load(out / "last.pt", weights_only=True)
+    assert set(ck["ema"]) == {k for k, v in w0.items() if v.is_floating_point()}
+    for k, v in ck["ema"].items():                       # one update: d * w0 + (1 - d) * w1
+        torch.testing.assert_close(v, d * w0[k] + (1 - d) * ck["model"][k])
+    best = torch.load(out / "best.pt", weights_only=True)  # validation judged the average
+    for k, v in ck["ema"].items():
+        assert torch.equal(best["model"][k], v)
+    rows = [json.loads(x) for x in (out / "log.jsonl").read_text().splitlines()]
+    assert [r["weights"] for r in rows if r["kind"] == "val"] == ["ema 0.25"]
+    # export of the average from last.pt; without --ema a run carries none
+    meta = export(out / "last.pt", tmp_path / "e.pt", use_ema=True)
+    assert meta["weights"] == "ema"
+    plain = tmp_path / "plain"
+    train(build_parser().parse_args(SMALL + ["--iters", "1", "--val-every", "0", "--out",
+                                             str(plain)]))
+    assert torch.load(plain / "last.pt", weights_only=True)["ema"] is None
+    with pytest.raises(ValueError, match="no weight average"):
+        export(plain / "last.pt", tmp_path / "x.pt", use_ema=True)
+    # resume: 2 steps straight == 1 step, stop, 1 more
+    full, part = tmp_path / "full", tmp_path / "part"
+    base = SMALL + ["--iters", "2", "--val-every", "0", "--ema", str(d), "--threads", "1"]
+    threads = torch.get_num_threads()
+    try:
+        train(build_parser().parse_args(base + ["--out", str(full)]))
+        train(build_parser().parse_args(base + ["--out", str(part), "--stop-after", "1"]))
+        train(build_parser().parse_args(base + ["--out", str(part), "--resume",
+                                                str(part / "last.pt")]))
+    finally:
+        torch.set_num_threads(threads)
+    fa = torch.load(full / "last.pt", weights_only=True)
+    fb = torch.load(part / "last.pt", weights_only=True)
+    assert fa["step"] == fb["step"] == 2
+    assert all(torch.equal(fa["ema"][k], fb["ema"][k]) for k in fa["ema"])
+    with pytest.raises(ValueError, match="--ema"):
+        train(build_parser().parse_args(SMALL + ["--ema", "1.0", "--out", str(tmp_path / "b")]))
