@@ -19,7 +19,7 @@ rendered textured scenes), and per batch one ``N``:
   ``N`` survive);
 * ``N`` log-uniform in 256-4000, shared by the batch;
 * optionally (``MixConfig.v1_share``) a share of *v1 replay* pairs: the v1 generator unchanged
-  (:class:`SyntheticConfig` defaults: outdoor, FOV 40-100 deg, 640x480), the distribution the
+  (:class:`SyntheticConfig` defaults: outdoor, FOV 40-100 deg, 640-1280 px), the distribution the
   shipped v1 weights learned and the ``synthetic-v1`` suite tests. Fine-tuning v1 on the v2 mix
   alone lost ground there (docs/failure_analysis.md); replaying it keeps what v1 knew.
 
@@ -214,9 +214,9 @@ def sample_v2_batch(rng: np.random.Generator, batch_size: int, config: MixConfig
 
     Returns:
         ``xs`` (B, N, 4) float32, ``ys`` (B, N) float32, ``R`` (B, 3, 3), ``t`` (B, 3),
-        ``E`` (B, 3, 3) float32, ``sources`` list of B strings (``geo:scenario:style``, ``geo:v1:nn``
-        or ``rendered:scene:style``), ``n_rendered`` int, ``n_repeated`` int (matches repeated to
-        fill short rendered pairs).
+        ``E`` (B, 3, 3) float32, ``sources`` list of B strings (``geo:scenario:style``,
+        ``geo:v1:nn`` or ``rendered:scene:style``), ``n_rendered`` int, ``n_repeated`` int
+        (matches repeated to fill short rendered pairs).
     """
     from .synthetic import essential_from_motion
 
