@@ -1,7 +1,7 @@
 """Structure from motion on Strecha scenes: COLMAP's own verification vs bclfilter's.
 
     python benchmarks/colmap_eval.py --root bclfilter/assets/strecha --out-md mini.md
-    python benchmarks/colmap_eval.py --root ../shared/data/strecha --out-md full.md
+    python benchmarks/colmap_eval.py --root benchmarks/data/strecha --out-md full.md
 
 For every scene folder (images + ``cameras.json``: per image ``K``, ``R``, ``t`` with
 ``X_cam = R X_world + t``, OpenCV pixel-centre convention) and each verification, runs

@@ -1,6 +1,7 @@
 """Robust-estimation harness on the Strecha scenes (development / validation only).
 
-Reads ``../shared/data/strecha`` (a developer's checkout; the package never does), extracts SIFT
+Reads ``benchmarks/data/strecha`` (the 1024 px Strecha scenes, development only: the package
+never does; validation data, never trained on), extracts SIFT
 once (2000 features, contrastThreshold 1e-5, cached under ``$TMPDIR``), matches every pair
 ``gap`` images apart with plain nearest neighbour or Lowe's ratio test, and runs estimation
 methods on the same matches: pose error ``max(rotation, translation direction)`` in degrees,
@@ -31,7 +32,7 @@ import cv2
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-STRECHA = ROOT.parent / "shared" / "data" / "strecha"
+STRECHA = ROOT / "benchmarks" / "data" / "strecha"
 SCENES = ("fountain-P11", "Herz-Jesus-P8", "entry-P10")
 
 
@@ -127,7 +128,7 @@ def run_method(method: str, p):
         h2 = np.linalg.solve(K2, np.c_[b, np.ones(len(b))].T).T[:, :2]
         f = np.mean([K1[0, 0], K1[1, 1], K2[0, 0], K2[1, 1]])
         be = get_backend("POSELIB" if "poselib" in method else "USAC_MAGSAC", focal=f)
-        # PoseLib at its own iteration bounds (1000-100000), as the shared README's baseline
+        # PoseLib at its own iteration bounds (1000-100000), as the scenes' published PoseLib baseline
         est = be.estimate(h1, h2, 1.0 / f,
                           max_iters=1000 if "poselib" not in method or method == "poselib1k"
                           else None)

@@ -9,8 +9,8 @@ weights passed as ``--weights`` / ``$BCLFILTER_WEIGHTS``):
 
 * ``bclfilter bench --suite synthetic-v1 --methods default`` and ``--suite rendered-v1
   --methods bcl,default`` (``bcl``: the network only), 1 px, ``--max-iters 10000``;
-* ``benchmarks/strecha_estimation.py`` on the real Strecha scenes of a developer's checkout
-  (``../shared/data/strecha``; validation only, never trained on): gaps 2-4 plain nearest
+* ``benchmarks/strecha_estimation.py`` on the real Strecha scenes in ``benchmarks/data/strecha``
+  (1024 px; validation only, never trained on): gaps 2-4 plain nearest
   neighbour and Lowe ratio 0.8 (``network``, ``default``, ``default-kp``), gaps 5-6 plain NN
   (``default``, ``default-kp``).
 
