@@ -15,7 +15,8 @@ weights passed as ``--weights`` / ``$BCLFILTER_WEIGHTS``):
   (``default``, ``default-kp``).
 
 Each writes its own file under ``--out`` (``synthetic-v1.json``, ``rendered-v1.json``,
-``strecha_*.json``) and ``summary.json`` gathers ``{row: {"mAP5": .., "median": ..}}``.
+``strecha_*.json``) and ``summary.json`` gathers ``{row: {"mAP5": .., "median": ..}}``
+(``median``: the rotation error of bench rows, max(rotation, translation) of Strecha rows).
 ``--compare A B`` prints the rows side by side and the shipping rule of issue 10: B may
 replace A as the default only if no synthetic-v1 / rendered-v1 bucket of the default path and
 no Strecha row of the default paths is worse (mAP5; ties allowed).

@@ -47,6 +47,8 @@ def export(checkpoint: Path, out: Path, log: Path | None = None, note: str = "",
     half = {k: v.half() if v.is_floating_point() else v for k, v in model.state_dict().items()}
     meta = {"source": str(checkpoint), "step": int(ckpt.get("step", -1)), "note": note,
             "weights": "ema" if use_ema else "model"}
+    if isinstance(ckpt.get("averaged_from"), list):   # weights_tools.average_weights
+        meta["averaged_from"] = [str(x) for x in ckpt["averaged_from"]]
     if isinstance(ckpt.get("val"), dict):
         meta["validation"] = {k: float(v) for k, v in ckpt["val"].items()
                               if isinstance(v, (int, float))}
