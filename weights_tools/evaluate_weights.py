@@ -19,13 +19,16 @@ Each writes its own file under ``--out`` (``synthetic-v1.json``, ``rendered-v1.j
 (``median``: the rotation error of bench rows, max(rotation, translation) of Strecha rows).
 ``--compare A B`` prints the rows side by side and the shipping rule of issue 10: B may
 replace A as the default only if no synthetic-v1 / rendered-v1 bucket of the default path and
-no Strecha row of the default paths is worse (mAP5; ties allowed).
+no Strecha row of the default paths is worse (mAP5; ties allowed). Each gated row also gets a
+paired test (exact McNemar on the per-pair 5-degree successes), so a worse row can be told
+apart from the pair-to-pair noise of a 100-pair bucket.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import subprocess
 import sys
@@ -100,13 +103,60 @@ def _gated(row: str) -> bool:
     return (" default " in f"{row} " or row.endswith(" default-kp")) and not row.endswith(" all")
 
 
-def compare(a: Path, b: Path) -> tuple[str, bool]:
-    """Markdown table ``A | B | B - A`` and whether B passes the shipping rule against A."""
+def pair_successes(out: Path, row: str) -> list[bool] | None:
+    """Per pair of ``row``, whether its pose error is below 5 degrees (what mAP5 averages),
+    from the files :func:`measure` wrote; ``None`` where they hold no per-pair record."""
+    if row.startswith("strecha_"):
+        stem, method = row.split(" ", 1)
+        f = out / f"{stem}.json"
+        errs = json.loads(f.read_text())[method]["errs"] if f.is_file() else None
+        return None if errs is None else [e < 5.0 for e in errs]
+    suite, method, bucket = row.split(" ", 2)
+    f = out / f"{suite}.json"
+    if not f.is_file():
+        return None
+    res = json.loads(f.read_text())
+    pairs = res.get("per_pair", {}).get(method)
+    if pairs is None:
+        return None
+    return [max(p["err_R"], p["err_t"]) < 5.0 for p in pairs
+            if bucket == "all" or p["bucket"] == bucket]
+
+
+def mcnemar_exact(a_ok: list[bool], b_ok: list[bool]) -> tuple[int, int, float]:
+    """Paired comparison of two methods on the same pairs: ``(only A succeeds, only B
+    succeeds, exact two-sided McNemar p)`` (the binomial test on the discordant pairs; scipy
+    is not a dependency, and the sum is exact for the few hundred pairs of a suite)."""
+    if len(a_ok) != len(b_ok):
+        raise ValueError(f"paired rows differ in length: {len(a_ok)} vs {len(b_ok)}")
+    only_a = sum(x and not y for x, y in zip(a_ok, b_ok))
+    only_b = sum(y and not x for x, y in zip(a_ok, b_ok))
+    n = only_a + only_b
+    if n == 0:
+        return 0, 0, 1.0
+    k = min(only_a, only_b)
+    tail = sum(math.comb(n, i) for i in range(k + 1)) / 2.0 ** n
+    return only_a, only_b, min(1.0, 2.0 * tail)
+
+
+def compare(a: Path, b: Path, alpha: float = 0.05) -> tuple[str, bool]:
+    """Markdown table ``A | B | B - A`` and whether B passes the shipping rule against A.
+
+    Every gated row where B is worse also gets its paired test (:func:`mcnemar_exact` on the
+    per-pair 5-degree successes): how many pairs only A solves, only B solves, and p. The
+    rule itself stays strict (no gated row worse); the last line says whether each worse row
+    is within paired noise (p >= ``alpha``). Pooled over all gated rows (their pairs are
+    disjoint once the ``default-kp`` rows, which rerun the ``default`` rows' pairs, are left
+    out) the same test says whether B solves significantly more pairs than A. Where the strict
+    rule fails, the last line applies the noise-aware rule: every worse row within paired
+    noise, no Strecha row worse (real photos), and B better pooled at p < ``alpha``. The
+    returned flag is the strict rule's.
+    """
     ra = json.loads((a / "summary.json").read_text())["rows"]
     rb = json.loads((b / "summary.json").read_text())["rows"]
-    lines = [f"| row | {a.name} mAP5 / med | {b.name} mAP5 / med | diff | gated |",
-             "|---|---|---|---|---|"]
-    ok = True
+    lines = [f"| row | {a.name} mAP5 / med | {b.name} mAP5 / med | diff | gated | paired |",
+             "|---|---|---|---|---|---|"]
+    ok, worse_rows, pooled_a, pooled_b, strecha_worse = True, [], [], [], False
     for row in ra:
         if row not in rb:
             continue
@@ -115,11 +165,38 @@ def compare(a: Path, b: Path) -> tuple[str, bool]:
         gated = _gated(row)
         worse = gated and d < -1e-9
         ok &= not worse
+        paired = ""
+        sa, sb = pair_successes(a, row), pair_successes(b, row)
+        if gated and sa is not None and sb is not None:
+            only_a, only_b, p = mcnemar_exact(sa, sb)
+            paired = f"{only_a} / {only_b}, p {p:.2f}"
+            if worse:
+                worse_rows.append((row, p))
+            if not row.endswith(" default-kp"):   # default-kp runs on the default rows' pairs
+                pooled_a += sa
+                pooled_b += sb
+        strecha_worse |= worse and row.startswith("strecha_")
         med = lambda r: "-" if r["median"] is None else f"{r['median']:.2f}"  # noqa: E731
         lines.append(f"| {row} | {x['mAP5']:.1f} / {med(x)} | {y['mAP5']:.1f} / {med(y)} | "
-                     f"{d:+.1f}{' WORSE' if worse else ''} | {'yes' if gated else ''} |")
+                     f"{d:+.1f}{' WORSE' if worse else ''} | {'yes' if gated else ''} | "
+                     f"{paired} |")
     lines.append("")
+    lines.append("paired: pairs only A / only B solves within 5 deg, exact McNemar p")
     lines.append(f"shipping rule (no gated row worse): {'PASS' if ok else 'FAIL'}")
+    noise = all(p >= alpha for _, p in worse_rows)
+    if worse_rows:
+        lines.append("worse rows: " + ", ".join(f"{r} (p {p:.2f})" for r, p in worse_rows)
+                     + f"; {'all' if noise else 'not all'} within paired noise (p >= {alpha})")
+    if pooled_a:
+        only_a, only_b, p = mcnemar_exact(pooled_a, pooled_b)
+        better = only_b > only_a and p < alpha
+        lines.append(f"pooled over the gated rows ({len(pooled_a)} pairs, default-kp rows "
+                     f"left out): only A {only_a}, only B {only_b}, p {p:.3f}")
+        if not ok:
+            noise_ok = noise and better and not strecha_worse
+            lines.append(f"noise-aware rule (every worse row within paired noise, no Strecha "
+                         f"row worse, B better pooled at p < {alpha}): "
+                         f"{'PASS' if noise_ok else 'FAIL'}")
     return "\n".join(lines), ok
 
 

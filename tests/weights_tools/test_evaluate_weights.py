@@ -47,3 +47,55 @@ def test_jobs_pass_the_weights_to_every_bench_run(tmp_path):
         assert cmd[cmd.index("--weights") + 1] == "v1"
     assert "bcl,default" in jobs["rendered-v1"] and "default" in jobs["synthetic-v1"]
     assert "network,default,default-kp" in jobs["strecha_gaps234_ratio"]
+
+
+def test_mcnemar_exact_known_values():
+    import pytest
+
+    from weights_tools.evaluate_weights import mcnemar_exact
+    a = [True] * 10 + [False] * 7 + [True] * 50
+    b = [False] * 10 + [True] * 7 + [True] * 50
+    only_a, only_b, p = mcnemar_exact(a, b)
+    assert (only_a, only_b) == (10, 7)
+    assert p == pytest.approx(0.6291, abs=1e-4)      # binomial test of 7 in 17 at 0.5
+    assert mcnemar_exact([False] * 5, [True] * 5)[2] == pytest.approx(2 / 32)
+    assert mcnemar_exact([True, False], [True, False]) == (0, 0, 1.0)
+    with pytest.raises(ValueError, match="differ in length"):
+        mcnemar_exact([True], [True, False])
+
+
+def test_compare_reports_the_paired_test_of_a_worse_row(tmp_path):
+    from weights_tools.evaluate_weights import pair_successes
+
+    def write(out, errs5, errs10):  # pose error per pair (rotation; translation 0.1 deg)
+        out.mkdir()
+        res = {"results": {"default": {}}, "per_pair": {"default": []}}
+        for bucket, errs in (("5%", errs5), ("10%", errs10)):
+            res["results"]["default"][bucket] = {
+                "num_pairs": len(errs), "mAP5": sum(e < 5 for e in errs) / len(errs),
+                "median_err_R": 1.0}
+            res["per_pair"]["default"] += [{"err_R": e, "err_t": 0.1, "bucket": bucket}
+                                           for e in errs]
+        (out / "synthetic-v1.json").write_text(json.dumps(res))
+        (out / "rendered-v1.json").write_text(json.dumps({"results": {}}))
+        (out / "summary.json").write_text(json.dumps({"rows": summarise(out)}))
+
+    a5 = [1.0] * 12 + [9.0] * 8
+    b5 = [9.0] * 3 + [1.0] * 8 + [9.0] * 1 + [1.0] * 2 + [9.0] * 6   # 10 of 20, 4 / 2 discordant
+    write(tmp_path / "a", a5, [9.0] * 20)
+    write(tmp_path / "b", b5, [9.0] * 20)
+    assert pair_successes(tmp_path / "a", "synthetic-v1 default 5%") == [True] * 12 + [False] * 8
+    text, ok = compare(tmp_path / "a", tmp_path / "b")
+    assert not ok                                     # 10 of 20 vs 12 of 20: strict rule fails
+    assert "| -10.0 WORSE | yes | 4 / 2, p 0.69 |" in text
+    assert "all within paired noise (p >= 0.05)" in text
+    assert "only A 4, only B 2, p 0.688" in text and text.endswith("p < 0.05): FAIL")
+    # the same worse bucket, but B solves 20 more pairs elsewhere: noise-aware rule passes
+    write(tmp_path / "c", b5, [1.0] * 20)
+    text, ok = compare(tmp_path / "a", tmp_path / "c")
+    assert not ok and "only A 4, only B 22" in text and text.endswith("p < 0.05): PASS")
+    # pose error is max(rotation, translation): a large translation error is a failure
+    res = json.loads((tmp_path / "a" / "synthetic-v1.json").read_text())
+    res["per_pair"]["default"][0]["err_t"] = 90.0
+    (tmp_path / "a" / "synthetic-v1.json").write_text(json.dumps(res))
+    assert pair_successes(tmp_path / "a", "synthetic-v1 default 5%")[0] is False
