@@ -503,7 +503,7 @@ def _network_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--refine", choices=_REFINE_CHOICES, default="poselib",
                    help="robust estimator after the network (default: poselib, the library's "
                         "default path; 'none': network only)")
-    p.add_argument("--weights", help="BCLNet weights file or shipped name (v1; default: the "
+    p.add_argument("--weights", help="BCLNet weights file or shipped name (v1, v2; default: the "
                                      "shipped default / $BCLFILTER_WEIGHTS)")
     p.add_argument("--random-weights", action="store_true",
                    help="run the UNTRAINED network (seeded by --seed), clearly labelled")

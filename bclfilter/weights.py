@@ -3,7 +3,7 @@
     model = bclfilter.load_model()                   # shipped weights (see the model card)
     model = bclfilter.load_model("my_run/best.pt")   # a checkpoint of weights_tools/train.py
     model = bclfilter.load_model("official.pth")     # the authors' checkpoint, converted
-    model = bclfilter.load_model("v1")               # a shipped version by name (SHIPPED)
+    model = bclfilter.load_model("v1")               # an older shipped version by name (SHIPPED)
 
 Files are read with ``torch.load(weights_only=True)`` and loaded with strict keys. Accepted
 contents: a bare state dict (bclfilter or official key names, fp16 or fp32), or a dict holding
@@ -34,9 +34,11 @@ _WEIGHTS_DIR = Path(__file__).parent / "weights"
 #: Weights shipped in the package, by short name (trained by bclfilter on generated data; the
 #: model card next to the files describes each). ``load_model("v1")``, ``--weights v1`` and
 #: ``BCLFILTER_WEIGHTS=v1`` accept these names and the files' stems.
-SHIPPED: dict[str, str] = {"v1": "bclnet_outdoor_synth_v1.pt"}
-#: The default of the shipped ones.
-DEFAULT_WEIGHTS = _WEIGHTS_DIR / SHIPPED["v1"]
+SHIPPED: dict[str, str] = {"v1": "bclnet_outdoor_synth_v1.pt",
+                           "v2": "bclnet_outdoor_synth_v2.pt"}
+#: The default of the shipped ones (v2: trained on the v2 mix of generated and rendered pairs;
+#: v1, generated pairs only, stays loadable by name).
+DEFAULT_WEIGHTS = _WEIGHTS_DIR / SHIPPED["v2"]
 #: Environment variable that overrides the default weights file.
 ENV_VAR = "BCLFILTER_WEIGHTS"
 
@@ -165,7 +167,7 @@ def load_model(path: str | os.PathLike | None = None, *, device: str | torch.dev
     """A BCLNet in eval mode with weights loaded strictly, as float32.
 
     Args:
-        path: weights file or shipped name (``"v1"``, see ``SHIPPED``); default
+        path: weights file or shipped name (``"v1"``, ``"v2"``, see ``SHIPPED``); default
             ``$BCLFILTER_WEIGHTS`` or the shipped default.
         device: where to put the model (default CPU; ``"auto"``, ``"cuda:1"``, ... as in
             ``bclfilter.devices.resolve_device``).

@@ -56,7 +56,7 @@ def test_env_var_and_path_override(tmp_path, monkeypatch):
 def test_shipped_versions_load_by_name(tmp_path, monkeypatch):
     from bclfilter.weights import SHIPPED, resolve_weights
 
-    assert "v1" in SHIPPED
+    assert {"v1", "v2"} <= set(SHIPPED)
     for name, file in SHIPPED.items():
         path = resolve_weights(name)
         assert path.name == file and path.is_file()
@@ -112,3 +112,16 @@ def test_shipped_weights_beat_random_weights_on_a_fixed_suite():
     assert trained["f1"] > untrained["f1"] + 0.2
     assert np.isfinite(trained["median_err_R"])
     assert trained["median_err_R"] < untrained["median_err_R"]
+
+
+def test_v2_is_the_default_and_v1_stays_loadable():
+    from bclfilter.weights import SHIPPED, resolve_weights
+
+    assert DEFAULT_WEIGHTS == resolve_weights("v2")
+    assert DEFAULT_WEIGHTS.name == SHIPPED["v2"]
+    v1, v2 = load_model("v1"), load_model()
+    assert v1.config.eight_point == "official" and v2.config.eight_point == "conditioned"
+    key = "pruning_1.head_linear.bias"
+    assert not torch.equal(v1.state_dict()[key], v2.state_dict()[key])
+    meta = torch.load(DEFAULT_WEIGHTS, map_location="cpu", weights_only=True)["meta"]
+    assert meta["weights"] == "ema" and meta["step"] >= 5000

@@ -100,7 +100,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--add-digest", type=Path, metavar="FILE",
                    help="add the SHA-256 digest to an exported FILE in place (no checkpoint)")
     p.add_argument("--out", type=Path,
-                   default=Path("bclfilter/weights/bclnet_outdoor_synth_v1.pt"))
+                   default=Path("bclfilter/weights/bclnet_outdoor_synth_v2.pt"))
     p.add_argument("--log", type=Path, help="the run's log.jsonl (for samples and wall time)")
     p.add_argument("--note", default="")
     p.add_argument("--ema", action="store_true",
