@@ -280,7 +280,9 @@ class ExportedBCLNet:
         kept, w = self.graph(x)
         x64 = x.detach().to("cpu", torch.float64)
         x2 = torch.gather(x64, 1, kept.unsqueeze(-1).expand(-1, -1, 4))
-        e_hat = weighted_eight_point(x2, w.double())
+        # the eight-point runs here, in torch, as the model's own does (its config says which)
+        e_hat = weighted_eight_point(x2, w.double(),
+                                     conditioned=self.config.eight_point == "conditioned")
         residuals = symmetric_epipolar_distance(x64, e_hat)
         th = self.config.inlier_threshold
         # kept[0] (module 0's half) is not an output of the file; kept[1] stands in for it
