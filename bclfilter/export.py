@@ -18,8 +18,8 @@ consumes:
   (``BCLNetOutput.eight_point_weights``, summing to ~1 per pair).
 
 :class:`ExportedBCLNet` (what :func:`load_exported` returns) runs the graph and does the rest in
-torch (``weighted_eight_point`` on ``x[kept]`` with ``weights``, the symmetric epipolar
-residuals and scores), so it returns the same ``BCLNetOutput`` fields the pipeline uses
+torch with the model's own last step (``bclfilter.model.bclnet.eight_point_and_verify``: the
+weighted eight-point on ``x[kept]`` as the config says, the residuals and scores), so it returns the same ``BCLNetOutput`` fields the pipeline uses
 (``E_hat``, ``residuals``, ``scores``, ``kept``; ``logits`` is empty).
 
 The two top-k of the pruning modules keep ``k = floor(N * ratio)`` points: computed from the
@@ -42,8 +42,8 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from .geometry import symmetric_epipolar_distance, weighted_eight_point
 from .model import BCLNet, BCLNetOutput
+from .model.bclnet import eight_point_and_verify
 
 __all__ = ["FORMATS", "INPUT_NAMES", "OUTPUT_NAMES", "ExportedBCLNet", "export_model",
            "load_exported"]
@@ -280,15 +280,11 @@ class ExportedBCLNet:
         kept, w = self.graph(x)
         x64 = x.detach().to("cpu", torch.float64)
         x2 = torch.gather(x64, 1, kept.unsqueeze(-1).expand(-1, -1, 4))
-        # the eight-point runs here, in torch, as the model's own does (its config says which)
-        e_hat = weighted_eight_point(x2, w.double(),
-                                     conditioned=self.config.eight_point == "conditioned")
-        residuals = symmetric_epipolar_distance(x64, e_hat)
-        th = self.config.inlier_threshold
+        e_hat, residuals, scores = eight_point_and_verify(x64, x2, w.double(), self.config)
         # kept[0] (module 0's half) is not an output of the file; kept[1] stands in for it
         return BCLNetOutput(logits=[], kept=[kept, kept], E_hat=e_hat.to(x.dtype),
                             residuals=residuals.to(x.dtype),
-                            scores=(th / (th + residuals)).to(x.dtype),
+                            scores=scores.to(x.dtype),
                             eight_point_weights=w)
 
 

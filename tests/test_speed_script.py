@@ -3,24 +3,17 @@ worker process), plus the pieces that need no process (planning, skipping, timin
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
-from pathlib import Path
 
 import pytest
 
-SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "speed.py"
+from script_helpers import benchmark_script
 
 
 @pytest.fixture(scope="module")
 def speed():
-    spec = importlib.util.spec_from_file_location("bcl_speed_script", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    yield module
-    sys.modules.pop(spec.name, None)
+    with benchmark_script("speed") as module:
+        yield module
 
 
 def test_quick_run_writes_table_and_json(speed, tmp_path, capsys):

@@ -3,25 +3,17 @@ k-NN timer sees the graph convolutions' searches, and the bf16 check compares re
 
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
 import torch
 
-SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "train_step_profile.py"
+from script_helpers import benchmark_script
 
 
 @pytest.fixture(scope="module")
 def prof():
-    spec = importlib.util.spec_from_file_location("bcl_train_step_profile", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    yield module
-    sys.modules.pop(spec.name, None)
+    with benchmark_script("train_step_profile") as module:
+        yield module
 
 
 def test_phases_add_up_and_knn_is_timed(prof):

@@ -350,6 +350,10 @@ def train(args: argparse.Namespace) -> dict:
         ema = ({k: v.clone() for k, v in saved.items()} if saved else
                {k: v.detach().clone() for k, v in model.state_dict().items()
                 if v.is_floating_point()})
+        # (average, live tensor) pairs, built once: the state dict's tensors share storage with
+        # the parameters and buffers, which the optimiser and BatchNorm update in place
+        live = model.state_dict()
+        ema_pairs = [(ema[k], live[k]) for k in ema]
     ess_start = args.essential_start if args.essential_start is not None else \
         BCLNetLoss.for_run(args.iters).essential_start
     loss_fn = BCLNetLoss(essential_start=ess_start)
@@ -452,9 +456,8 @@ def train(args: argparse.Namespace) -> dict:
             optim.step()
             if ema is not None:
                 with torch.no_grad():
-                    for k, v in model.state_dict().items():
-                        if k in ema:
-                            ema[k].mul_(args.ema).add_(v.detach(), alpha=1.0 - args.ema)
+                    for avg, v in ema_pairs:
+                        avg.mul_(args.ema).add_(v, alpha=1.0 - args.ema)
         else:  # a bad batch must not poison the weights: no update, the schedule moves on
             optim.zero_grad(set_to_none=True)
             log({"kind": "skipped", "step": step + 1, "reason": skipped})

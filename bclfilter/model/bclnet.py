@@ -51,6 +51,28 @@ class BCLNetOutput:
         return self.scores > 0.5
 
 
+def eight_point_and_verify(x: torch.Tensor, x_kept: torch.Tensor, weights: torch.Tensor,
+                           config: BCLNetConfig
+                           ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The network's last step: the weighted eight-point on the kept points (conditioned as
+    ``config.eight_point`` says) and the full-size verification of every input. Shared with the
+    exported models (``bclfilter.export``), which run it outside the exported graph.
+
+    Args:
+        x: ``(B, N, 4)`` all correspondences (normalised coordinates).
+        x_kept: ``(B, N2, 4)`` the points the second pruning module kept.
+        weights: ``(B, N2)`` their eight-point weights.
+    Returns:
+        ``E_hat (B, 3, 3)``, ``residuals (B, N)`` (symmetric epipolar distance),
+        ``scores (B, N)`` (``th / (th + residual)``, ``th = config.inlier_threshold``).
+    """
+    e_hat = weighted_eight_point(x_kept, weights,
+                                 conditioned=config.eight_point == "conditioned")
+    residuals = symmetric_epipolar_distance(x, e_hat)
+    th = config.inlier_threshold
+    return e_hat, residuals, th / (th + residuals)
+
+
 class BCLNet(nn.Module):
     """BCLNet (Miao et al., AAAI 2024).
 
@@ -147,11 +169,7 @@ class BCLNet(nn.Module):
         with float32_region(x.device):
             w = torch.exp(weight_logit) * torch.sigmoid(mask_logit)
             w = w / (w.sum(dim=-1, keepdim=True) + 1e-5)
-            e_hat = weighted_eight_point(
-                x2, w, conditioned=self.config.eight_point == "conditioned")
-            residuals = symmetric_epipolar_distance(x, e_hat)
-            th = self.config.inlier_threshold
-            scores = th / (th + residuals)
+            e_hat, residuals, scores = eight_point_and_verify(x, x2, w, self.config)
         return BCLNetOutput(
             logits=[w0, w1, w0b, w1b, mask_logit],
             kept=[idx0, torch.gather(idx0, 1, idx1_local)],
