@@ -19,8 +19,9 @@ consumes:
 
 :class:`ExportedBCLNet` (what :func:`load_exported` returns) runs the graph and does the rest in
 torch with the model's own last step (``bclfilter.model.bclnet.eight_point_and_verify``: the
-weighted eight-point on ``x[kept]`` as the config says, the residuals and scores), so it returns the same ``BCLNetOutput`` fields the pipeline uses
-(``E_hat``, ``residuals``, ``scores``, ``kept``; ``logits`` is empty).
+weighted eight-point on ``x[kept]`` as the config says, the residuals and scores), so it
+returns the same ``BCLNetOutput`` fields the pipeline uses (``E_hat``, ``residuals``,
+``scores``, ``kept``; ``logits`` is empty).
 
 The two top-k of the pruning modules keep ``k = floor(N * ratio)`` points: computed from the
 input's symbolic size inside the graph (``(N * p) // q`` with ``ratio = p / q``), so one file
