@@ -139,6 +139,31 @@ def knn_graph(features: torch.Tensor, k: int) -> torch.Tensor:
         return knn_indices_chunked(_at_least_float32(features), k)
 
 
+#: How :func:`group_sums` gathers: ``"embedding_bag"`` (default) or ``"index_select"`` (the
+#: earlier formulation, kept so that ``benchmarks/gather_ab.py`` can time both side by side).
+GATHER = "embedding_bag"
+
+
+def group_sums(taps: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
+    """Sum of the tap rows of every neighbour group: ``out[i] = sum_t taps[rows[i, t]]``.
+
+    ``embedding_bag(mode="sum")`` is exactly this gather-and-sum in one op. ``index_select``
+    followed by ``.sum`` builds the ``(M, s, C)`` tensor and, in backward, copies its expanded
+    gradient before the scatter; the fused op does neither (a v2 training step, N 1000,
+    batch 8, bf16, 1 thread, 1.09x: ``benchmarks/results/gather_ab_xeon.md``).
+
+    Args:
+        taps: ``(R, C)`` tap projections.
+        rows: ``(M, s)`` int64 row indices into ``taps``.
+    Returns:
+        ``(M, C)``, dtype of ``taps``.
+    """
+    if GATHER == "index_select":
+        m, s = rows.shape
+        return taps.index_select(0, rows.reshape(-1)).view(m, s, -1).sum(dim=1)
+    return F.embedding_bag(rows, taps, mode="sum")
+
+
 def _batch_norm_rows(x: torch.Tensor, bn: nn.BatchNorm1d | nn.BatchNorm2d) -> torch.Tensor:
     """``bn`` applied to ``x (M, C)`` (channels last), training or eval, same statistics and
     running-average update as the module on its own layout."""
@@ -223,8 +248,8 @@ class GroupedGraphConv(nn.Module):
         taps = (xt @ w_taps.t()).view(b * n * s, c)                  # row (p*s + t) = B_t f_p
         # Row of tap t of neighbour j = (batch offset + j) * s + t, t = position mod s.
         base = (torch.arange(b, device=x.device) * n).view(b, 1, 1)
-        rows = ((idx + base) * s + torch.arange(k, device=x.device) % s).view(-1)
-        gathered = taps.index_select(0, rows).view(b * n, g, s, c).sum(dim=2)  # (B*N, g, C)
+        rows = ((idx + base) * s + torch.arange(k, device=x.device) % s).view(b * n * g, s)
+        gathered = group_sums(taps, rows).view(b * n, g, c)          # (B*N, g, C)
         groups = (centre.unsqueeze(1) - gathered).view(b * n * g, c)
         if not fold:
             groups = _batch_norm_rows(groups, self.group_bn)

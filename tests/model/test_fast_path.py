@@ -145,3 +145,24 @@ def test_impl_switch_validates_and_keeps_state_dict():
     assert list(m.set_impl("fast").state_dict()) == keys
     with pytest.raises(ValueError, match="impl"):
         m.set_impl("turbo")
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.bfloat16])
+def test_group_sums_both_gathers_match_the_definition(dtype, monkeypatch):
+    import bclfilter.model.graph_conv as gc
+
+    g = torch.Generator().manual_seed(0)
+    taps = torch.randn(50, 8, generator=g).to(dtype)
+    rows = torch.randint(0, 50, (30, 3), generator=g)
+    want = torch.stack([taps[r].double().sum(dim=0) for r in rows])     # the definition
+    want_grad = torch.zeros(50, 8, dtype=torch.float64).index_add_(
+        0, rows.reshape(-1), torch.ones(90, 8, dtype=torch.float64))  # d(sum of outputs)/d taps
+    tol = 1e-12 if dtype == torch.float64 else 0.05
+    for gather in ("embedding_bag", "index_select"):
+        monkeypatch.setattr(gc, "GATHER", gather)
+        t = taps.clone().requires_grad_(True)
+        out = gc.group_sums(t, rows)
+        assert out.shape == (30, 8) and out.dtype == dtype
+        assert torch.allclose(out.double(), want, atol=tol), gather
+        out.sum().backward()
+        assert torch.equal(t.grad.double(), want_grad), gather
