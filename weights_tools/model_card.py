@@ -12,6 +12,10 @@ was exported from, ``weights_tools.export_weights``'s provenance), the run's ``l
 validation), and two ``weights_tools.evaluate_weights`` output directories (the previous
 default and this file, measured with the same code: the side-by-side table and the rule of
 issue 10). Prints markdown to stdout (``--out`` writes it to a file).
+
+``--table targets`` prints issue 10's target table instead (v1, from ``--v1``, default the OLD
+evaluation, against this file), ``--table suites`` the README's side-by-side table of every
+suite the targets judge (OLD against NEW).
 """
 
 from __future__ import annotations
@@ -106,6 +110,106 @@ def section(weights: Path, log: Path, eval_old: Path, eval_new: Path,
     return "\n".join(lines) + "\n"
 
 
+#: Issue 10's targets on real scenes and rendered-v1: (label, summary row, threshold, what the
+#: threshold is). Thresholds are the baselines the issue quotes (measured on the same pairs).
+SCORE_TARGETS = (
+    ("Strecha gaps 2-4 plain NN: network only >= USAC_MAGSAC (63.3)",
+     "strecha_gaps234_nn network", 63.3),
+    ("Strecha ratio 0.8: network only >= 80", "strecha_gaps234_ratio network", 80.0),
+    ("Strecha ratio 0.8: default >= PoseLib (98.3)", "strecha_gaps234_ratio default", 98.3),
+    ("rendered-v1: network only >= cv2 RANSAC (25.5)", "rendered-v1 bcl all", 25.5),
+)
+#: PoseLib on Strecha gaps 2-4 plain NN: mAP5 95.0, median error 0.25 deg (issue 10).
+POSELIB_NN = (95.0, 0.25)
+#: v1's training throughput (its model card: 8 pairs per 1.8 s, 2 threads, N 1000), pairs/h.
+V1_PAIRS_PER_HOUR = 16_000
+BUCKETS = {"synthetic-v1": ("5%", "10%", "20%", "40%"),
+           "rendered-v1": ("<7.5%", "7.5-15%", "15-30%", ">=30%")}
+
+
+def _rows(eval_dir: Path) -> dict:
+    return json.loads((eval_dir / "summary.json").read_text())["rows"]
+
+
+def _met(flag: bool | None) -> str:
+    return "-" if flag is None else ("**yes**" if flag else "no")
+
+
+def targets(v1_eval: Path, new_eval: Path, log: Path, step: int) -> str:
+    """Issue 10's target table, v1 against the file evaluated in ``new_eval``: the score targets
+    from the two ``evaluate_weights`` summaries, throughput and pairs seen from the run's log
+    up to ``step`` (the file's training step). Markdown."""
+    a, b = _rows(v1_eval), _rows(new_eval)
+    m = lambda r, k: r[k]["mAP5"]  # noqa: E731
+    out = ["| target | v1 | this file | met |", "|---|---|---|---|"]
+    for label, key, thr in SCORE_TARGETS[:1]:
+        out.append(f"| {label} | {m(a, key):.1f} | {m(b, key):.1f} | {_met(m(b, key) >= thr)} |")
+    key = "strecha_gaps234_nn default"
+    ok = m(b, key) >= POSELIB_NN[0] and b[key]["median"] <= POSELIB_NN[1]
+    out.append(f"| Strecha gaps 2-4 plain NN: default >= PoseLib ({POSELIB_NN[0]}), median <= "
+               f"PoseLib's ({POSELIB_NN[1]} deg) | {m(a, key):.1f} / {a[key]['median']:.2f} | "
+               f"{m(b, key):.1f} / {b[key]['median']:.2f} | {_met(ok)} |")
+    for label, key, thr in SCORE_TARGETS[1:]:
+        out.append(f"| {label} | {m(a, key):.1f} | {m(b, key):.1f} | {_met(m(b, key) >= thr)} |")
+    for suite, names in BUCKETS.items():
+        keys = [f"{suite} default {n}" for n in names]
+        fmt = "{:.0f}" if suite == "synthetic-v1" else "{:.1f}"
+        va = " / ".join(fmt.format(m(a, k)) for k in keys)
+        vb = " / ".join(fmt.format(m(b, k)) for k in keys)
+        ok = all(m(b, k) >= m(a, k) for k in keys)
+        out.append(f"| {suite} default, every bucket >= v1 ({' / '.join(names)}) | {va} | {vb} "
+                   f"| {_met(ok)} |")
+    if "strecha_gaps56_nn default" in a and "strecha_gaps56_nn default" in b:
+        ks = ("strecha_gaps56_nn default", "strecha_gaps56_nn default-kp")
+        out.append("| not a target: Strecha gaps 5-6 plain NN, default / with cv2.KeyPoints | "
+                   + " | ".join(" / ".join(f"{m(r, k):.1f}" for k in ks) for r in (a, b))
+                   + " | - |")
+    rows = read_log(log)
+    train = [r for r in rows if r["kind"] == "train" and r["step"] <= step]
+    pairs, hours = train[-1]["pairs_seen"], train[-1]["time"] / 3600.0
+    best = max(phases(rows, step), key=lambda ph: ph["pairs_per_hour"])
+    out.append(f"| training throughput >= 4x v1 ({4 * V1_PAIRS_PER_HOUR:,} pairs/h) | "
+               f"{V1_PAIRS_PER_HOUR:,} (8 pairs per 1.8 s, 2 threads, N 1000) | "
+               f"{pairs / hours:,.0f} over the run; fastest phase (steps {best['start']:,}-"
+               f"{best['end']:,}) {best['pairs_per_hour']:,.0f} | "
+               f"{_met(pairs / hours >= 4 * V1_PAIRS_PER_HOUR)} |")
+    out.append(f"| training pairs seen >= 250,000 | 12,800 | {pairs:,} | {_met(pairs >= 250_000)} |")
+    return "\n".join(out) + "\n"
+
+
+#: The README's side-by-side table: (title, summary-row prefix, buckets) of the bench suites,
+#: then the Strecha evaluations with their methods.
+SUITE_GROUPS = (
+    ("synthetic-v1, default path", "synthetic-v1 default", BUCKETS["synthetic-v1"] + ("all",)),
+    ("rendered-v1, network only", "rendered-v1 bcl", BUCKETS["rendered-v1"] + ("all",)),
+    ("rendered-v1, default path", "rendered-v1 default", BUCKETS["rendered-v1"] + ("all",)),
+)
+STRECHA_GROUPS = (
+    ("Strecha 1024 px, gaps 2-4, plain NN (60)", "strecha_gaps234_nn"),
+    ("Strecha 1024 px, gaps 2-4, ratio 0.8 (60)", "strecha_gaps234_ratio"),
+    ("Strecha 1024 px, gaps 5-6, plain NN (25)", "strecha_gaps56_nn"),
+)
+METHOD_LABELS = {"network": "network only", "default": "default path",
+                 "default-kp": "default, cv2.KeyPoints"}
+
+
+def suites(old_eval: Path, new_eval: Path, labels: tuple[str, str]) -> str:
+    """Markdown table ``suite | bucket | OLD | NEW`` of every row both summaries hold: mAP5 in %
+    with the median error in degrees in brackets."""
+    a, b = _rows(old_eval), _rows(new_eval)
+    cell = lambda r, k: f"{r[k]['mAP5']:.1f} ({r[k]['median']:.2f})"  # noqa: E731
+    out = [f"| suite | bucket | {labels[0]} | {labels[1]} |", "|---|---|---|---|"]
+    groups = [(t, [(n, f"{pre} {n}") for n in names]) for t, pre, names in SUITE_GROUPS]
+    groups += [(t, [(METHOD_LABELS[m], f"{stem} {m}") for m in METHOD_LABELS])
+               for t, stem in STRECHA_GROUPS]
+    for title, entries in groups:
+        entries = [(n, k) for n, k in entries if k in a and k in b]
+        for i, (name, key) in enumerate(entries):
+            out.append(f"| {title if i == 0 else ''} | {name} | {cell(a, key)} | "
+                       f"{cell(b, key)} |")
+    return "\n".join(out) + "\n"
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m weights_tools.model_card",
                                  description=__doc__.splitlines()[0])
@@ -117,8 +221,21 @@ def main(argv=None) -> int:
     ap.add_argument("--hardware", default="2-core Intel Xeon (AMX-BF16, avx512_bf16), 24 GB, "
                     f"no GPU; torch {torch.__version__}; one training thread")
     ap.add_argument("--out", type=Path)
+    ap.add_argument("--table", choices=("section", "targets", "suites"), default="section",
+                    help="what to print: the model-card section (default), issue 10's target "
+                         "table, or the side-by-side table of the suites")
+    ap.add_argument("--v1", type=Path, help="evaluation directory of v1 for --table targets "
+                                            "(default: OLD)")
+    ap.add_argument("--labels", nargs=2, default=("v1", "v2"), metavar=("OLD", "NEW"),
+                    help="column titles of --table suites")
     args = ap.parse_args(argv)
-    text = section(args.weights, args.log, *args.eval, args.hardware)
+    if args.table == "targets":
+        step = int(torch.load(args.weights, map_location="cpu", weights_only=True)["meta"]["step"])
+        text = targets(args.v1 or args.eval[0], args.eval[1], args.log, step)
+    elif args.table == "suites":
+        text = suites(*args.eval, tuple(args.labels))
+    else:
+        text = section(args.weights, args.log, *args.eval, args.hardware)
     if args.out:
         args.out.write_text(text)
     else:

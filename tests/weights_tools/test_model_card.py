@@ -60,3 +60,56 @@ def test_section_takes_every_number_from_the_file_log_and_evaluations(tmp_path):
     assert "| 40 | 20.0 | 30.0 | 25.0 | 0.800 | ema 0.999 |" in text          # is past the file
     assert "| strecha_gaps234_nn default | 98.3 / 0.10 | 100.0 / 0.10 | +1.7 |" in text
     assert "shipping rule (no gated row worse): PASS" in text and "| hardware | test box |" in text
+
+
+def _summary_dir(out, score):
+    """An evaluation directory whose summary holds every row the target table reads, each at
+    mAP5 ``score(row)`` with median 0.2."""
+    from weights_tools.model_card import BUCKETS, SCORE_TARGETS
+    keys = [k for _, k, _ in SCORE_TARGETS] + ["strecha_gaps234_nn default"]
+    keys += [f"{s} default {b}" for s, names in BUCKETS.items() for b in names]
+    out.mkdir()
+    (out / "summary.json").write_text(json.dumps(
+        {"rows": {k: {"mAP5": score(k), "median": 0.2, "pairs": 60} for k in keys}}))
+    return out
+
+
+def test_targets_table_judges_each_target_from_the_summaries_and_log(tmp_path):
+    from weights_tools.model_card import targets
+    v1 = _summary_dir(tmp_path / "v1", lambda k: 50.0)
+    # better everywhere except one synthetic bucket, and network-only Strecha NN below 63.3
+    new = _summary_dir(tmp_path / "new", lambda k: {"synthetic-v1 default 10%": 49.0,
+                                                    "strecha_gaps234_nn network": 60.0}.get(k, 99.0))
+    log = tmp_path / "log.jsonl"
+    rows = [{"kind": "train", "step": 10, "time": 360.0, "pairs_seen": 80},
+            {"kind": "train", "step": 20, "time": 720.0, "pairs_seen": 160},
+            {"kind": "resume", "step": 20, "changed": {"threads": [1, 2]}},
+            {"kind": "train", "step": 30, "time": 900.0, "pairs_seen": 240},
+            {"kind": "train", "step": 40, "time": 1080.0, "pairs_seen": 320},
+            {"kind": "train", "step": 50, "time": 1260.0, "pairs_seen": 400}]
+    log.write_text("\n".join(json.dumps(r) for r in rows) + "\n")
+    text = targets(v1, new, log, step=40)
+    lines = {ln.split(" | ")[0].lstrip("| "): ln for ln in text.splitlines()}
+    assert lines["Strecha gaps 2-4 plain NN: network only >= USAC_MAGSAC (63.3)"].endswith(
+        "| 50.0 | 60.0 | no |")
+    assert lines["Strecha ratio 0.8: network only >= 80"].endswith("| 99.0 | **yes** |")
+    assert "| 99.0 / 0.20 | **yes** |" in text                          # default vs PoseLib
+    assert lines["synthetic-v1 default, every bucket >= v1 (5% / 10% / 20% / 40%)"].endswith(
+        "| 50 / 50 / 50 / 50 | 99 / 49 / 99 / 99 | no |")
+    assert lines["rendered-v1 default, every bucket >= v1 (<7.5% / 7.5-15% / 15-30% / >=30%)"
+                 ].endswith("| **yes** |")
+    # up to step 40: 320 pairs in 1080 s; the phase after the resume ran at 160 pairs / 360 s
+    assert "| 1,067 over the run; fastest phase (steps 20-40) 1,600 | no |" in text
+    assert text.rstrip().endswith("| 12,800 | 320 | no |")
+
+
+def test_suites_table_has_a_row_per_shared_summary_row(tmp_path):
+    from weights_tools.model_card import suites
+    a = _summary_dir(tmp_path / "a", lambda k: 10.0)
+    b = _summary_dir(tmp_path / "b", lambda k: 20.0)
+    text = suites(a, b, ("old", "new"))
+    assert text.splitlines()[0] == "| suite | bucket | old | new |"
+    assert "| synthetic-v1, default path | 5% | 10.0 (0.20) | 20.0 (0.20) |" in text
+    assert "|  | 10% | 10.0 (0.20) | 20.0 (0.20) |" in text
+    assert "| Strecha 1024 px, gaps 2-4, plain NN (60) | network only | 10.0 (0.20) |" in text
+    assert "gaps 5-6" not in text                 # rows neither summary holds are left out
