@@ -94,6 +94,17 @@ def run_scene(folder: Path, verification: str, calibration: str, work: Path, arg
             "centre": centre_errors(rec, cams)}
 
 
+def weights_record() -> dict:
+    """Which BCLNet weights the ``bclfilter`` verification runs with (the default, or
+    ``$BCLFILTER_WEIGHTS``): file name and the tensors' SHA-256 from its metadata (None for a
+    file without one, such as a converted official checkpoint)."""
+    from bclfilter.weights import default_weights_path, load_state_dict
+
+    path = default_weights_path()
+    _, meta = load_state_dict(path)
+    return {"file": path.name, "sha256": meta.get("sha256")}
+
+
 def table(rows: list[dict]) -> str:
     out = ["| scene | verification | registered | models | mean reproj. error (px) | 3D points "
            "| centre error mean / max (m) |", "|---|---|---|---|---|---|---|"]
@@ -121,10 +132,13 @@ def main(argv=None) -> int:
     root = Path(args.root)
     work_root = Path(args.work) if args.work else Path(tempfile.mkdtemp(prefix="colmap_eval_"))
     rows = []
+    weights = weights_record() if "bclfilter" in args.verifications.split(",") else None
     for scene in args.scenes.split(","):
         for verification in args.verifications.split(","):
             row = run_scene(root / scene, verification, args.calibration,
                             work_root / scene, args)
+            if verification == "bclfilter":
+                row["weights"] = weights
             rows.append(row)
             print(json.dumps(row, default=float), file=sys.stderr, flush=True)
     md = table(rows)
@@ -133,7 +147,9 @@ def main(argv=None) -> int:
         Path(args.json).write_text(json.dumps(rows, indent=1, default=float))
     if args.out_md:
         cmd = f"python benchmarks/colmap_eval.py {' '.join(argv or sys.argv[1:])}"
-        Path(args.out_md).write_text(f"`{cmd}`\n\n{md}\n")
+        note = f"\n\nbclfilter weights: `{weights['file']}` (SHA-256 {weights['sha256']})" \
+            if weights else ""
+        Path(args.out_md).write_text(f"`{cmd}`{note}\n\n{md}\n")
     return 0
 
 
