@@ -15,7 +15,9 @@ Methods: ``poselib`` (PoseLib alone), ``magsac`` (cv2 USAC_MAGSAC on pixels), ``
 (``bclfilter.filter_matches`` with cv2.KeyPoints and the DMatch lists), ``adalam+poselib``,
 ``adalam+magsac`` (kornia AdaLAM on the putative matches, then the estimator), ``bcl+magsac``
 (``method=cv2.USAC_MAGSAC``), ``v1`` (the 0.1.0 path: MAGSAC on the kept N/4), ``network``
-(the network alone: ``refine=None``, its weighted eight-point E).
+(the network alone: ``refine=None``, its weighted eight-point E; a pair where the pipeline
+rejects that E and falls back to a plain estimator counts as a failure, and the JSON lists
+those pairs under ``fallbacks``).
 """
 
 from __future__ import annotations
@@ -113,6 +115,11 @@ def _scores(p):
     return np.array([d[(m.queryIdx, m.trainIdx)] for m in p["dm"]])
 
 
+#: Pairs of the current method on which the pipeline fell back (``network`` only; reset per
+#: method by :func:`main`, recorded in its JSON as ``fallbacks``).
+FALLBACKS: list[str] = []
+
+
 def run_method(method: str, p):
     import bclfilter
     from bclfilter.estimators import get_backend
@@ -155,6 +162,11 @@ def run_method(method: str, p):
                                                      return_info=True, **kw)
     if E is None:
         return None, None
+    if method == "network" and info.get("fallback"):
+        # The network's own E was rejected (too few inliers) and the pipeline fell back to a
+        # plain estimator: that pose is not the network's, so network-only scores a failure.
+        FALLBACKS.append(p["name"])
+        return None, None
     if info.get("R") is not None:
         return info["R"], info["t"]
     return _pose_from_E(E, x1, x2, K1, K2, np.asarray(mask).reshape(-1))
@@ -183,6 +195,7 @@ def main(argv=None):
     out = {}
     for m in methods:
         run_method(m, pairs[0])  # warm-up
+        FALLBACKS.clear()
         errs, ms = [], []
         for p in pairs:
             t0 = time.perf_counter()
@@ -196,9 +209,12 @@ def main(argv=None):
         e = np.array(errs)
         out[m] = {"mAP5": 100 * pose_map(e, e)["mAP5"], "median": float(np.median(e)),
                   "ms": float(np.mean(ms)), "errs": errs}
+        if m == "network":
+            out[m]["fallbacks"] = list(FALLBACKS)
         print(f"{m:20s} mAP5 {out[m]['mAP5']:5.1f}  median {out[m]['median']:6.2f} deg  "
               f"{out[m]['ms']:7.1f} ms/pair  ({len(pairs)} pairs, {args.match}, gaps "
-              f"{args.gaps})", flush=True)
+              f"{args.gaps})" + (f", {len(FALLBACKS)} fallbacks scored as failures"
+                                 if m == "network" else ""), flush=True)
     if args.json:
         Path(args.json).write_text(json.dumps(out))
     return 0

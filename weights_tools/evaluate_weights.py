@@ -57,12 +57,23 @@ def _jobs(weights: str, out: Path) -> list[tuple[str, list[str]]]:
     ]
 
 
-def measure(weights: str, out: Path) -> dict:
-    """Run every job for ``weights``; returns (and writes) the summary."""
+def measure(weights: str, out: Path, only: list[str] | None = None) -> dict:
+    """Run every job for ``weights`` (or only the jobs whose file stems ``only`` names, into a
+    directory that holds the others' files already); returns (and writes) the summary."""
+    jobs = _jobs(weights, out)
+    if only is not None:
+        unknown = sorted(set(only) - {stem for stem, _ in jobs})
+        if unknown:
+            raise ValueError(f"unknown job(s) {unknown}; expected some of "
+                             f"{[stem for stem, _ in jobs]}")
+        jobs = [(stem, cmd) for stem, cmd in jobs if stem in only]
     out.mkdir(parents=True, exist_ok=True)
     env = {**os.environ, "OMP_NUM_THREADS": "1", "BCLFILTER_WEIGHTS": weights}
-    timings = {}
-    for stem, cmd in _jobs(weights, out):
+    previous = {}
+    if only is not None and (out / "summary.json").is_file():
+        previous = json.loads((out / "summary.json").read_text())
+    timings = dict(previous.get("seconds", {}))
+    for stem, cmd in jobs:
         if stem.startswith("strecha"):
             cmd = cmd + ["--json", str(out / f"{stem}.json")]
         t0 = time.time()
@@ -73,8 +84,11 @@ def measure(weights: str, out: Path) -> dict:
                                f"{res.stderr[-2000:]}")
         timings[stem] = round(time.time() - t0, 1)
         print(f"{stem}: {timings[stem]} s", flush=True)
-    summary = {"weights": weights, "rows": summarise(out), "seconds": timings,
-               "when": time.strftime("%Y-%m-%d %H:%M:%S %Z")}
+    when = time.strftime("%Y-%m-%d %H:%M:%S %Z")
+    summary = {"weights": weights, "rows": summarise(out), "seconds": timings, "when": when}
+    if only is not None:   # keep the record of the first run; say what was re-measured when
+        summary["when"] = previous.get("when", when)
+        summary["rerun"] = previous.get("rerun", []) + [{"jobs": list(only), "when": when}]
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
     return summary
 
@@ -207,6 +221,8 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, help="directory for the results")
     ap.add_argument("--compare", nargs=2, type=Path, metavar=("A", "B"),
                     help="two --out directories: print them side by side and the rule")
+    ap.add_argument("--jobs", help="comma-separated job stems to (re)run into an existing "
+                                   "--out, e.g. strecha_gaps234_nn,strecha_gaps234_ratio")
     args = ap.parse_args(argv)
     if args.compare:
         text, ok = compare(*args.compare)
@@ -214,7 +230,8 @@ def main(argv=None) -> int:
         return 0 if ok else 1
     if not args.weights or not args.out:
         ap.error("give WEIGHTS and --out (or --compare A B)")
-    summary = measure(args.weights, args.out)
+    summary = measure(args.weights, args.out,
+                      args.jobs.split(",") if args.jobs else None)
     for row, r in summary["rows"].items():
         print(f"{row:45s} mAP5 {r['mAP5']:6.2f}  median {r['median']}")
     return 0

@@ -99,3 +99,30 @@ def test_compare_reports_the_paired_test_of_a_worse_row(tmp_path):
     res["per_pair"]["default"][0]["err_t"] = 90.0
     (tmp_path / "a" / "synthetic-v1.json").write_text(json.dumps(res))
     assert pair_successes(tmp_path / "a", "synthetic-v1 default 5%")[0] is False
+
+
+def test_measure_reruns_only_the_named_jobs_and_records_it(tmp_path, monkeypatch):
+    import sys
+
+    import pytest
+
+    import weights_tools.evaluate_weights as ev
+
+    _write(tmp_path / "a", 0.31, 0.05, 98.3)
+    (tmp_path / "a" / "summary.json").write_text(json.dumps(
+        {"rows": summarise(tmp_path / "a"), "seconds": {"strecha_gaps234_nn": 9.0},
+         "when": "first"}))
+    writer = ("import json, sys; p = sys.argv[sys.argv.index('--json') + 1]; "
+              "json.dump({'network': {'mAP5': 55.0, 'median': 2.0, 'errs': [2.0] * 60}}, "
+              "open(p, 'w'))")
+    fake = [("synthetic-v1", [sys.executable, "-c", "raise SystemExit(3)"]),
+            ("strecha_gaps234_nn", [sys.executable, "-c", writer])]
+    monkeypatch.setattr(ev, "_jobs", lambda weights, out: fake)
+    summary = ev.measure("v1", tmp_path / "a", only=["strecha_gaps234_nn"])   # not the failing one
+    assert summary["rows"]["strecha_gaps234_nn network"]["mAP5"] == 55.0
+    assert "strecha_gaps234_nn default" not in summary["rows"]     # the file was rewritten
+    assert summary["rows"]["synthetic-v1 default 5%"]["mAP5"] == 31.0   # the others kept
+    assert summary["when"] == "first" and summary["rerun"][0]["jobs"] == ["strecha_gaps234_nn"]
+    assert json.loads((tmp_path / "a" / "summary.json").read_text()) == summary
+    with pytest.raises(ValueError, match="unknown job"):
+        ev.measure("v1", tmp_path / "a", only=["strecha_gaps99"])
