@@ -13,6 +13,9 @@ scores each E like the evaluation does (``recover_pose``, max(rotation, translat
   network-only row (``strecha_estimation.run_method("network")``; a fallback is a failure).
 
 If the ideal rows reach the targets, the head is not the limit and the weights are.
+``--keep-ratios`` adds the network with another pruning ratio at inference (the trained one is
+``config.ratio`` = 0.5: each module keeps half), scored with the bench's network-only pose
+(``evaluation.network_only_pose``, no fallback): does keeping more points help?
 
     OMP_NUM_THREADS=1 python benchmarks/eight_point_bound.py --weights v2
 """
@@ -46,7 +49,19 @@ def pose_error(E: np.ndarray, h1: np.ndarray, h2: np.ndarray, mask: np.ndarray, 
     return float(max(pose_error_deg(R, t, R_gt, t_gt)))
 
 
-def pair_errors(model, p) -> dict[str, float]:
+def keep_ratio_models(model, ratios) -> dict[float, object]:
+    """The same weights at other pruning ratios (``BCLNetConfig.ratio``), eval mode."""
+    import dataclasses
+
+    out = {}
+    for r in ratios:
+        m = type(model)(dataclasses.replace(model.config, ratio=r))
+        m.load_state_dict(model.state_dict())
+        out[r] = m.eval()
+    return out
+
+
+def pair_errors(model, p, others: dict | None = None) -> dict[str, float]:
     """Every row's error (degrees) on one pair ``p`` of ``strecha_estimation.make_pairs``."""
     import strecha_estimation as se
 
@@ -80,6 +95,15 @@ def pair_errors(model, p) -> dict[str, float]:
     R, t = se.run_method("network", p)
     rows["network (its weights, kept N/4)"] = 180.0 if R is None else float(
         max(pose_error_deg(R, t, p["R"], p["t"])))
+    from bclfilter.evaluation import network_only_pose
+
+    for r, m in (others or {}).items():
+        with torch.no_grad():
+            o = m(x)
+        xn = x[0].double().numpy()
+        R, t = network_only_pose(o.E_hat[0].double().numpy(), xn, o.residuals[0].double().numpy())
+        rows[f"network, keep ratio {r:g} (bench protocol)"] = 180.0 if R is None else float(
+            max(pose_error_deg(R, t, p["R"], p["t"])))
     rows["_inliers_1px"] = float((err_px < 1.0).sum())
     rows["_kept_inliers_1px"] = float((err_px[kept] < 1.0).sum())
     return rows
@@ -107,13 +131,15 @@ def main(argv=None) -> None:
     ap.add_argument("--gaps", default="2,3,4")
     ap.add_argument("--match", default="nn,ratio")
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--keep-ratios", default="", help="e.g. 0.5,0.6,0.7,0.8")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     os.environ["BCLFILTER_WEIGHTS"] = args.weights      # the network row's pipeline too
     model = load_model(args.weights, precision="fp32")
     gaps = tuple(int(g) for g in args.gaps.split(","))
+    others = keep_ratio_models(model, [float(r) for r in args.keep_ratios.split(",") if r])
     for match in args.match.split(","):
-        per_pair = [pair_errors(model, p) for p in se.make_pairs(gaps, match)]
+        per_pair = [pair_errors(model, p, others) for p in se.make_pairs(gaps, match)]
         print(table(per_pair, f"Strecha gaps {args.gaps}, {match}, weights {args.weights}"))
         print()
 
