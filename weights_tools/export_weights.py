@@ -45,8 +45,10 @@ def export(checkpoint: Path, out: Path, log: Path | None = None, note: str = "",
         state = {**state, **ckpt["ema"]}
     model.load_state_dict(state, strict=True)
     half = {k: v.half() if v.is_floating_point() else v for k, v in model.state_dict().items()}
+    # a best.pt of a run with --ema holds the weight average it validated (its val row says so)
+    validated_ema = str((ckpt.get("val") or {}).get("weights", "")).startswith("ema")
     meta = {"source": str(checkpoint), "step": int(ckpt.get("step", -1)), "note": note,
-            "weights": "ema" if use_ema else "model"}
+            "weights": "ema" if use_ema or validated_ema else "model"}
     if isinstance(ckpt.get("averaged_from"), list):   # weights_tools.average_weights
         meta["averaged_from"] = [str(x) for x in ckpt["averaged_from"]]
     if isinstance(ckpt.get("val"), dict):

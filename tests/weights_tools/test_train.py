@@ -205,6 +205,9 @@ def test_ema_averages_every_floating_entry_resumes_exactly_and_is_what_validatio
     # export of the average from last.pt; without --ema a run carries none
     meta = export(out / "last.pt", tmp_path / "e.pt", use_ema=True)
     assert meta["weights"] == "ema"
+    # best.pt holds the average validation judged: its export says so without --ema
+    assert export(out / "best.pt", tmp_path / "b.pt")["weights"] == "ema"
+    assert export(out / "last.pt", tmp_path / "m.pt")["weights"] == "model"
     plain = tmp_path / "plain"
     train(build_parser().parse_args(SMALL + ["--iters", "1", "--val-every", "0", "--out",
                                              str(plain)]))
