@@ -44,6 +44,7 @@ def phases(rows: list[dict], upto: int) -> list[dict]:
         if r["kind"] == "resume":
             out.append(cur)
             cur = {"start": r["step"], "changed": r.get("changed", {}), "train": []}
+            cur["threads"] = r.get("threads")
         elif r["kind"] == "train":
             cur["train"].append(r)
     out.append(cur)
@@ -55,6 +56,7 @@ def phases(rows: list[dict], upto: int) -> list[dict]:
         hours = (t[-1]["time"] - t[0]["time"]) / 3600.0
         pairs = t[-1]["pairs_seen"] - t[0]["pairs_seen"]
         result.append({"start": ph["start"], "end": t[-1]["step"], "changed": ph["changed"],
+                       "threads": ph.get("threads"),
                        "pairs_per_hour": pairs / hours if hours > 0 else float("nan")})
     return result
 
@@ -86,11 +88,13 @@ def section(weights: Path, log: Path, eval_old: Path, eval_new: Path,
              f"| hardware | {hardware} |", ""]
     lines += ["Phases of the run (each resume's changed settings, throughput between its first "
               "and last logged step):", "",
-              "| steps | changed at the resume | pairs/h |", "|---|---|---|"]
+              "| steps | changed at the resume | training threads | pairs/h |",
+              "|---|---|---|---|"]
     for ph in phases(rows, step):
         changed = ", ".join(f"`{k}` {a} -> {b}" for k, (a, b) in ph["changed"].items()) \
             or ("-" if ph["start"] == 0 else "none (resumed as it was)")
-        lines.append(f"| {ph['start']:,}-{ph['end']:,} | {changed} | "
+        threads = "-" if ph.get("threads") is None else ph["threads"]   # older logs: not kept
+        lines.append(f"| {ph['start']:,}-{ph['end']:,} | {changed} | {threads} | "
                      f"{ph['pairs_per_hour']:,.0f} |")
     vals = [r for r in rows if r["kind"] == "val" and r["step"] <= step]
     lines += ["", "Validation (network only, mAP5 %; rendered-v1 first 48 pairs / strecha-mini "

@@ -417,7 +417,9 @@ def train(args: argparse.Namespace) -> dict:
     elapsed0 = float(ckpt["args"].get("_elapsed", 0.0)) if ckpt else 0.0
     if ckpt:  # a resume with other settings starts a new phase of the run: say so in the log
         changed = resume_changes(ckpt["args"], args, vars(build_parser().parse_args([])))
-        log({"kind": "resume", "step": step, "time": elapsed0, "changed": changed})
+        # threads change the throughput, not the result: logged beside, not as a change
+        log({"kind": "resume", "step": step, "time": elapsed0, "changed": changed,
+             "threads": args.threads})
         if changed:
             print(f"resuming at step {step} with changed settings: {changed}", file=sys.stderr)
     t0 = time.time()

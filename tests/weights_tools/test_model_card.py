@@ -32,7 +32,7 @@ def _log(path):
 def test_phases_split_at_resumes_and_measure_throughput():
     rows = [{"kind": "train", "step": 10, "time": 0.0, "pairs_seen": 80},
             {"kind": "train", "step": 20, "time": 3600.0, "pairs_seen": 160},
-            {"kind": "resume", "step": 20, "changed": {"v1_share": [0.0, 0.25]}},
+            {"kind": "resume", "step": 20, "changed": {"v1_share": [0.0, 0.25]}, "threads": 2},
             {"kind": "train", "step": 30, "time": 3700.0, "pairs_seen": 240},
             {"kind": "train", "step": 40, "time": 3800.0, "pairs_seen": 320},
             {"kind": "train", "step": 50, "time": 3900.0, "pairs_seen": 400}]
@@ -40,6 +40,7 @@ def test_phases_split_at_resumes_and_measure_throughput():
     assert [(p["start"], p["end"]) for p in ph] == [(0, 20), (20, 40)]
     assert ph[0]["pairs_per_hour"] == 80.0 and ph[1]["pairs_per_hour"] == 80 * 36.0
     assert ph[1]["changed"] == {"v1_share": [0.0, 0.25]}
+    assert ph[0]["threads"] is None and ph[1]["threads"] == 2
 
 
 def test_section_takes_every_number_from_the_file_log_and_evaluations(tmp_path):
@@ -56,7 +57,7 @@ def test_section_takes_every_number_from_the_file_log_and_evaluations(tmp_path):
     assert "the weight EMA of training step 40" in text
     assert "40 iterations of batch 8, 320 training pairs" in text
     assert "0.4 h of training" in text and "800 pairs/h over the run" in text  # 320 / (1440 s)
-    assert "| 20-40 | `ema` 0 -> 0.999 | 800 |" in text                      # the step-50 row
+    assert "| 20-40 | `ema` 0 -> 0.999 | - | 800 |" in text                      # the step-50 row
     assert "| 40 | 20.0 | 30.0 | 25.0 | 0.800 | ema 0.999 |" in text          # is past the file
     assert "| strecha_gaps234_nn default | 98.3 / 0.10 | 100.0 / 0.10 | +1.7 |" in text
     assert "shipping rule (no gated row worse): PASS" in text and "| hardware | test box |" in text

@@ -105,6 +105,9 @@ def test_v2_resume_is_exact(tmp_path):
     assert len({r["n"] for r in rows[0]}) > 1  # N changes from batch to batch
     assert all(r["pool_size"] == 2 for r in rows[0])
     assert rows[0][-1]["pairs_seen"] == 8 and rows[0][-1]["pairs_per_hour"] > 0
+    resumes = [json.loads(x) for x in (part / "log.jsonl").read_text().splitlines()
+               if '"resume"' in x]
+    assert [(r["step"], r["threads"]) for r in resumes] == [(1, 1)]
     fa = torch.load(full / "last.pt", weights_only=True)
     fb = torch.load(part / "last.pt", weights_only=True)
     assert all(torch.equal(fa["model"][k], fb["model"][k]) for k in fa["model"])
@@ -225,6 +228,9 @@ def test_ema_averages_every_floating_entry_resumes_exactly_and_is_what_validatio
                                                 str(part / "last.pt")]))
     finally:
         torch.set_num_threads(threads)
+    resumes = [json.loads(x) for x in (part / "log.jsonl").read_text().splitlines()
+               if '"resume"' in x]
+    assert [(r["step"], r["threads"]) for r in resumes] == [(1, 1)]
     fa = torch.load(full / "last.pt", weights_only=True)
     fb = torch.load(part / "last.pt", weights_only=True)
     assert fa["step"] == fb["step"] == 2
