@@ -86,16 +86,18 @@ def section(weights: Path, log: Path, eval_old: Path, eval_new: Path,
              f"| wall time | {wall_h:.1f} h of training (the log's clock, summed over resumes) |",
              f"| throughput | {at['pairs_seen'] / wall_h:,.0f} pairs/h over the run |",
              f"| hardware | {hardware} |", ""]
+    runs = phases(rows, step)
+    logged = any(ph.get("threads") is not None for ph in runs)   # resume rows log it since 2026-12-15
     lines += ["Phases of the run (each resume's changed settings, throughput between its first "
               "and last logged step):", "",
-              "| steps | changed at the resume | training threads | pairs/h |",
-              "|---|---|---|---|"]
-    for ph in phases(rows, step):
+              "| steps | changed at the resume | " + ("training threads | " if logged else "")
+              + "pairs/h |", "|---|---|" + ("---|" if logged else "") + "---|"]
+    for ph in runs:
         changed = ", ".join(f"`{k}` {a} -> {b}" for k, (a, b) in ph["changed"].items()) \
             or ("-" if ph["start"] == 0 else "none (resumed as it was)")
-        threads = "-" if ph.get("threads") is None else ph["threads"]   # older logs: not kept
-        lines.append(f"| {ph['start']:,}-{ph['end']:,} | {changed} | {threads} | "
-                     f"{ph['pairs_per_hour']:,.0f} |")
+        threads = ("-" if ph.get("threads") is None else f"{ph['threads']}") + " | "
+        lines.append(f"| {ph['start']:,}-{ph['end']:,} | {changed} | "
+                     f"{threads if logged else ''}{ph['pairs_per_hour']:,.0f} |")
     vals = [r for r in rows if r["kind"] == "val" and r["step"] <= step]
     lines += ["", "Validation (network only, mAP5 %; rendered-v1 first 48 pairs / strecha-mini "
               "640 px; `best.pt` keeps the best mean, then F):", "",

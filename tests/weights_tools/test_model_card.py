@@ -57,10 +57,17 @@ def test_section_takes_every_number_from_the_file_log_and_evaluations(tmp_path):
     assert "the weight EMA of training step 40" in text
     assert "40 iterations of batch 8, 320 training pairs" in text
     assert "0.4 h of training" in text and "800 pairs/h over the run" in text  # 320 / (1440 s)
-    assert "| 20-40 | `ema` 0 -> 0.999 | - | 800 |" in text                      # the step-50 row
+    assert "| 20-40 | `ema` 0 -> 0.999 | 800 |" in text                      # the step-50 row
     assert "| 40 | 20.0 | 30.0 | 25.0 | 0.800 | ema 0.999 |" in text          # is past the file
     assert "| strecha_gaps234_nn default | 98.3 / 0.10 | 100.0 / 0.10 | +1.7 |" in text
     assert "shipping rule (no gated row worse): PASS" in text and "| hardware | test box |" in text
+    # resume rows that log their thread count add the column ('-' where a phase has none)
+    log = tmp_path / "log.jsonl"
+    log.write_text(log.read_text().replace('"changed": {"ema": [0, 0.999]}',
+                                           '"changed": {"ema": [0, 0.999]}, "threads": 2'))
+    text = section(w, log, tmp_path / "old", tmp_path / "new", "test box")
+    assert "| steps | changed at the resume | training threads | pairs/h |" in text
+    assert "| 0-20 | - | - | 800 |" in text and "| 20-40 | `ema` 0 -> 0.999 | 2 | 800 |" in text
 
 
 def _summary_dir(out, score):
