@@ -98,16 +98,13 @@ def test_v2_resume_is_exact(tmp_path):
             for d in (full, part)]
     assert [r for r in logs[1] if r["kind"] == "resume"] == \
         [{"kind": "resume", "step": 2, "time": pytest.approx(ck["args"]["_elapsed"]),
-          "changed": {}}]   # same settings: the log says the resume changed nothing
+          "changed": {}, "threads": 1}]   # same settings: the log says the resume changed nothing
     rows = [[r for r in rr if r["kind"] == "train"] for rr in logs]
     assert [r["loss"] for r in rows[0]] == [r["loss"] for r in rows[1]]
     assert [r["n"] for r in rows[0]] == [r["n"] for r in rows[1]]
     assert len({r["n"] for r in rows[0]}) > 1  # N changes from batch to batch
     assert all(r["pool_size"] == 2 for r in rows[0])
     assert rows[0][-1]["pairs_seen"] == 8 and rows[0][-1]["pairs_per_hour"] > 0
-    resumes = [json.loads(x) for x in (part / "log.jsonl").read_text().splitlines()
-               if '"resume"' in x]
-    assert [(r["step"], r["threads"]) for r in resumes] == [(1, 1)]
     fa = torch.load(full / "last.pt", weights_only=True)
     fb = torch.load(part / "last.pt", weights_only=True)
     assert all(torch.equal(fa["model"][k], fb["model"][k]) for k in fa["model"])
