@@ -33,6 +33,12 @@ def read_log(path: Path) -> list[dict]:
     return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
 
 
+def last_train_row(rows: list[dict], step: int) -> tuple[dict, float]:
+    """The log's last ``train`` row at or before ``step`` and its wall time in hours."""
+    at = [r for r in rows if r["kind"] == "train" and r["step"] <= step][-1]
+    return at, at["time"] / 3600.0
+
+
 def phases(rows: list[dict], upto: int) -> list[dict]:
     """The run cut at its resumes, up to step ``upto``: per phase its first and last step, the
     settings its resume changed, and its throughput (pairs per hour of wall time, measured
@@ -43,8 +49,8 @@ def phases(rows: list[dict], upto: int) -> list[dict]:
             break
         if r["kind"] == "resume":
             out.append(cur)
-            cur = {"start": r["step"], "changed": r.get("changed", {}), "train": []}
-            cur["threads"] = r.get("threads")
+            cur = {"start": r["step"], "changed": r.get("changed", {}), "train": [],
+                   "threads": r.get("threads")}
         elif r["kind"] == "train":
             cur["train"].append(r)
     out.append(cur)
@@ -67,9 +73,7 @@ def section(weights: Path, log: Path, eval_old: Path, eval_new: Path,
     meta, config = obj["meta"], obj["config"]
     rows = read_log(log)
     step = int(meta["step"])
-    train = [r for r in rows if r["kind"] == "train" and r["step"] <= step]
-    at = train[-1]
-    wall_h = at["time"] / 3600.0
+    at, wall_h = last_train_row(rows, step)
     params = sum(v.numel() for v in obj["model"].values() if v.is_floating_point())
     lines = [f"## `{weights.name}`", "",
              "| | |", "|---|---|",
@@ -116,11 +120,13 @@ def section(weights: Path, log: Path, eval_old: Path, eval_new: Path,
     return "\n".join(lines) + "\n"
 
 
-#: Issue 10's targets on real scenes and rendered-v1: (label, summary row, threshold, what the
-#: threshold is). Thresholds are the baselines the issue quotes (measured on the same pairs).
+#: Issue 10's score targets on real scenes and rendered-v1, in the issue's order: (label,
+#: summary row, threshold); ``None`` marks where the default-vs-PoseLib row (mAP5 and median,
+#: ``POSELIB_NN``) goes. Thresholds are the baselines the issue quotes (same pairs).
 SCORE_TARGETS = (
     ("Strecha gaps 2-4 plain NN: network only >= USAC_MAGSAC (63.3)",
      "strecha_gaps234_nn network", 63.3),
+    None,
     ("Strecha ratio 0.8: network only >= 80", "strecha_gaps234_ratio network", 80.0),
     ("Strecha ratio 0.8: default >= PoseLib (98.3)", "strecha_gaps234_ratio default", 98.3),
     ("rendered-v1: network only >= cv2 RANSAC (25.5)", "rendered-v1 bcl all", 25.5),
@@ -137,8 +143,8 @@ def _rows(eval_dir: Path) -> dict:
     return json.loads((eval_dir / "summary.json").read_text())["rows"]
 
 
-def _met(flag: bool | None) -> str:
-    return "-" if flag is None else ("**yes**" if flag else "no")
+def _met(flag: bool) -> str:
+    return "**yes**" if flag else "no"
 
 
 def targets(v1_eval: Path, new_eval: Path, log: Path, step: int) -> str:
@@ -148,14 +154,16 @@ def targets(v1_eval: Path, new_eval: Path, log: Path, step: int) -> str:
     a, b = _rows(v1_eval), _rows(new_eval)
     m = lambda r, k: r[k]["mAP5"]  # noqa: E731
     out = ["| target | v1 | this file | met |", "|---|---|---|---|"]
-    for label, key, thr in SCORE_TARGETS[:1]:
-        out.append(f"| {label} | {m(a, key):.1f} | {m(b, key):.1f} | {_met(m(b, key) >= thr)} |")
-    key = "strecha_gaps234_nn default"
-    ok = m(b, key) >= POSELIB_NN[0] and b[key]["median"] <= POSELIB_NN[1]
-    out.append(f"| Strecha gaps 2-4 plain NN: default >= PoseLib ({POSELIB_NN[0]}), median <= "
-               f"PoseLib's ({POSELIB_NN[1]} deg) | {m(a, key):.1f} / {a[key]['median']:.2f} | "
-               f"{m(b, key):.1f} / {b[key]['median']:.2f} | {_met(ok)} |")
-    for label, key, thr in SCORE_TARGETS[1:]:
+    for target in SCORE_TARGETS:
+        if target is None:
+            key = "strecha_gaps234_nn default"
+            ok = m(b, key) >= POSELIB_NN[0] and b[key]["median"] <= POSELIB_NN[1]
+            out.append(f"| Strecha gaps 2-4 plain NN: default >= PoseLib ({POSELIB_NN[0]}), "
+                       f"median <= PoseLib's ({POSELIB_NN[1]} deg) | {m(a, key):.1f} / "
+                       f"{a[key]['median']:.2f} | {m(b, key):.1f} / {b[key]['median']:.2f} | "
+                       f"{_met(ok)} |")
+            continue
+        label, key, thr = target
         out.append(f"| {label} | {m(a, key):.1f} | {m(b, key):.1f} | {_met(m(b, key) >= thr)} |")
     for suite, names in BUCKETS.items():
         keys = [f"{suite} default {n}" for n in names]
@@ -171,8 +179,8 @@ def targets(v1_eval: Path, new_eval: Path, log: Path, step: int) -> str:
                    + " | ".join(" / ".join(f"{m(r, k):.1f}" for k in ks) for r in (a, b))
                    + " | - |")
     rows = read_log(log)
-    train = [r for r in rows if r["kind"] == "train" and r["step"] <= step]
-    pairs, hours = train[-1]["pairs_seen"], train[-1]["time"] / 3600.0
+    at, hours = last_train_row(rows, step)
+    pairs = at["pairs_seen"]
     best = max(phases(rows, step), key=lambda ph: ph["pairs_per_hour"])
     out.append(f"| training throughput >= 4x v1 ({4 * V1_PAIRS_PER_HOUR:,} pairs/h) | "
                f"{V1_PAIRS_PER_HOUR:,} (8 pairs per 1.8 s, 2 threads, N 1000) | "

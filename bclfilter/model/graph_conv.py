@@ -150,7 +150,8 @@ def group_sums(taps: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
     ``embedding_bag(mode="sum")`` is exactly this gather-and-sum in one op. ``index_select``
     followed by ``.sum`` builds the ``(M, s, C)`` tensor and, in backward, copies its expanded
     gradient before the scatter; the fused op does neither (a v2 training step, N 1000,
-    batch 8, bf16, 1 thread, 1.09x: ``benchmarks/results/gather_ab_xeon.md``).
+    batch 8, bf16, 1 thread, 1.06x; the eval forward at N 2000 1.09x:
+    ``benchmarks/results/gather_ab_xeon.md``).
 
     Args:
         taps: ``(R, C)`` tap projections.

@@ -74,7 +74,7 @@ def _summary_dir(out, score):
     """An evaluation directory whose summary holds every row the target table reads, each at
     mAP5 ``score(row)`` with median 0.2."""
     from weights_tools.model_card import BUCKETS, SCORE_TARGETS
-    keys = [k for _, k, _ in SCORE_TARGETS] + ["strecha_gaps234_nn default"]
+    keys = [t[1] for t in SCORE_TARGETS if t] + ["strecha_gaps234_nn default"]
     keys += [f"{s} default {b}" for s, names in BUCKETS.items() for b in names]
     out.mkdir()
     (out / "summary.json").write_text(json.dumps(
