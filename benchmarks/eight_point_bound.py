@@ -10,12 +10,13 @@ scores each E like the evaluation does (``recover_pose``, max(rotation, translat
 * ``ideal, all N``: weight 1 where the ground-truth Sampson error is below tau px, else 0;
 * ``ideal, kept N/4``: the same, only on the points the network keeps (``kept[1]``);
 * ``network``: the network's own weights on its kept points, scored as the evaluation's
-  network-only row (``strecha_estimation.run_method("network")``; a fallback is a failure).
+  network-only row (``strecha_estimation.run_method("network")``, the paper's protocol:
+  ``evaluation.network_only_pose``).
 
 If the ideal rows reach the targets, the head is not the limit and the weights are.
 ``--keep-ratios`` adds the network with another pruning ratio at inference (the trained one is
-``config.ratio`` = 0.5: each module keeps half), scored with the bench's network-only pose
-(``evaluation.network_only_pose``, no fallback): does keeping more points help?
+``config.ratio`` = 0.5: each module keeps half), scored the same way: does keeping more
+points help?
 
     OMP_NUM_THREADS=1 python benchmarks/eight_point_bound.py --weights v2
 """
@@ -91,7 +92,7 @@ def pair_errors(model, p, others: dict | None = None) -> dict[str, float]:
             E = weighted_eight_point(x[:, idx].double(), w, conditioned=conditioned)[0].numpy()
             rows[f"ideal (< {tau:g} px), {where}"] = pose_error(E, h1[idx], h2[idx], m,
                                                                 p["R"], t_gt)
-    # scored exactly as the evaluation's network-only row (a pipeline fallback is a failure)
+    # scored exactly as the evaluation's network-only row
     R, t = se.run_method("network", p)
     rows["network (its weights, kept N/4)"] = 180.0 if R is None else float(
         max(pose_error_deg(R, t, p["R"], p["t"])))
@@ -102,7 +103,7 @@ def pair_errors(model, p, others: dict | None = None) -> dict[str, float]:
             o = m(x)
         xn = x[0].double().numpy()
         R, t = network_only_pose(o.E_hat[0].double().numpy(), xn, o.residuals[0].double().numpy())
-        rows[f"network, keep ratio {r:g} (bench protocol)"] = 180.0 if R is None else float(
+        rows[f"network, keep ratio {r:g}"] = 180.0 if R is None else float(
             max(pose_error_deg(R, t, p["R"], p["t"])))
     rows["_inliers_1px"] = float((err_px < 1.0).sum())
     rows["_kept_inliers_1px"] = float((err_px[kept] < 1.0).sum())

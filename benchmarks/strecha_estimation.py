@@ -15,9 +15,12 @@ Methods: ``poselib`` (PoseLib alone), ``magsac`` (cv2 USAC_MAGSAC on pixels), ``
 (``bclfilter.filter_matches`` with cv2.KeyPoints and the DMatch lists), ``adalam+poselib``,
 ``adalam+magsac`` (kornia AdaLAM on the putative matches, then the estimator), ``bcl+magsac``
 (``method=cv2.USAC_MAGSAC``), ``v1`` (the 0.1.0 path: MAGSAC on the kept N/4), ``network``
-(the network alone: ``refine=None``, its weighted eight-point E; a pair where the pipeline
-rejects that E and falls back to a plain estimator counts as a failure, and the JSON lists
-those pairs under ``fallbacks``).
+(the network alone, the paper's protocol as in ``bclfilter bench`` and the training
+validation: the forward's weighted eight-point ``E_hat``, pose by cheirality on the 10 % of
+matches with the smallest residual, ``bclfilter.evaluation.network_only_pose``) and
+``network-pipeline`` (the network alone as a user gets it: ``find_essential_bcl(refine=None)``;
+a pair where the pipeline rejects the network's E and falls back to a plain estimator counts
+as a failure, and the JSON lists those pairs under ``fallbacks``).
 """
 
 from __future__ import annotations
@@ -87,6 +90,11 @@ def make_pairs(gaps, match: str):
     return pairs
 
 
+def _normalise(x, K):
+    """Pixels ``(M, 2)`` -> normalised image coordinates ``(M, 2)``."""
+    return np.linalg.solve(K, np.c_[x, np.ones(len(x))].T).T[:, :2]
+
+
 def pts(p):
     q = np.array([[m.queryIdx, m.trainIdx] for m in p["dm"]])
     return p["fi"][0][q[:, 0]], p["fj"][0][q[:, 1]], q
@@ -95,8 +103,7 @@ def pts(p):
 def _pose_from_E(E, x1, x2, K1, K2, mask=None):
     from bclfilter.geometry import recover_pose
 
-    h1 = np.linalg.solve(K1, np.c_[x1, np.ones(len(x1))].T).T[:, :2]
-    h2 = np.linalg.solve(K2, np.c_[x2, np.ones(len(x2))].T).T[:, :2]
+    h1, h2 = _normalise(x1, K1), _normalise(x2, K2)
     R, t, _, _ = recover_pose(E, h1, h2, mask=None if mask is None else mask.astype(bool))
     return R, t
 
@@ -115,8 +122,33 @@ def _scores(p):
     return np.array([d[(m.queryIdx, m.trainIdx)] for m in p["dm"]])
 
 
-#: Pairs of the current method on which the pipeline fell back (``network`` only; reset per
-#: method by :func:`main`, recorded in its JSON as ``fallbacks``).
+def _network_only(x1, x2, K1, K2):
+    """The paper's network-only pose on pixels ``x1, x2 (N, 2)``: ``(R, t)`` or ``(None, None)``.
+
+    The same model the pipeline would use (``$BCLFILTER_WEIGHTS`` or the shipped default, its
+    default precision), fed the K-normalised matches; the pose is
+    ``bclfilter.evaluation.network_only_pose`` on the forward's ``E_hat`` and residuals, as the
+    bench suites and the training validation score it.
+    """
+    import torch
+
+    from bclfilter.evaluation import network_only_pose
+    from bclfilter.weights import load_model
+
+    if "model" not in _NETWORK:
+        _NETWORK["model"] = load_model()
+    x = np.c_[_normalise(x1, K1), _normalise(x2, K2)]
+    with torch.no_grad():
+        out = _NETWORK["model"](torch.tensor(x, dtype=torch.float32)[None])
+    return network_only_pose(out.E_hat[0].double().numpy(), x,
+                             out.residuals[0].double().numpy())
+
+
+_NETWORK: dict = {}
+
+
+#: Pairs of the current method on which the pipeline fell back (``network-pipeline`` only;
+#: reset per method by :func:`main`, recorded in its JSON as ``fallbacks``).
 FALLBACKS: list[str] = []
 
 
@@ -144,13 +176,15 @@ def run_method(method: str, p):
         if getattr(est, "R", None) is not None:
             return est.R, est.t
         return _pose_from_E(est.E, a, b, K1, K2, est.inliers)
+    if method == "network":
+        return _network_only(x1, x2, K1, K2)
     kw = {}
     if method == "bcl+magsac":
         kw["method"] = cv2.USAC_MAGSAC
     elif method == "v1":
         kw["method"] = cv2.USAC_MAGSAC
         kw["refine"] = "magsac"
-    elif method == "network":
+    elif method == "network-pipeline":
         kw["refine"] = None
     if method in ("default-kp", "default-kp-adalam"):
         kp1, kp2 = keypoints(p["fi"]), keypoints(p["fj"])
@@ -162,7 +196,7 @@ def run_method(method: str, p):
                                                      return_info=True, **kw)
     if E is None:
         return None, None
-    if method == "network" and info.get("fallback"):
+    if method == "network-pipeline" and info.get("fallback"):
         # The network's own E was rejected (too few inliers) and the pipeline fell back to a
         # plain estimator: that pose is not the network's, so network-only scores a failure.
         FALLBACKS.append(p["name"])
@@ -209,12 +243,12 @@ def main(argv=None):
         e = np.array(errs)
         out[m] = {"mAP5": 100 * pose_map(e, e)["mAP5"], "median": float(np.median(e)),
                   "ms": float(np.mean(ms)), "errs": errs}
-        if m == "network":
+        if m == "network-pipeline":
             out[m]["fallbacks"] = list(FALLBACKS)
         print(f"{m:20s} mAP5 {out[m]['mAP5']:5.1f}  median {out[m]['median']:6.2f} deg  "
               f"{out[m]['ms']:7.1f} ms/pair  ({len(pairs)} pairs, {args.match}, gaps "
               f"{args.gaps})" + (f", {len(FALLBACKS)} fallbacks scored as failures"
-                                 if m == "network" else ""), flush=True)
+                                 if m == "network-pipeline" else ""), flush=True)
     if args.json:
         Path(args.json).write_text(json.dumps(out))
     return 0

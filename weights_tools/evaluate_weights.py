@@ -11,8 +11,9 @@ weights passed as ``--weights`` / ``$BCLFILTER_WEIGHTS``):
   --methods bcl,default`` (``bcl``: the network only), 1 px, ``--max-iters 10000``;
 * ``benchmarks/strecha_estimation.py`` on the real Strecha scenes in ``benchmarks/data/strecha``
   (1024 px; validation only, never trained on): gaps 2-4 plain nearest
-  neighbour and Lowe ratio 0.8 (``network``, ``default``, ``default-kp``), gaps 5-6 plain NN
-  (``default``, ``default-kp``).
+  neighbour and Lowe ratio 0.8 (``network``: the paper's network-only protocol, as the bench's
+  ``bcl``; ``network-pipeline``: ``find_essential_bcl(refine=None)``, fallbacks scored as
+  failures; ``default``, ``default-kp``), gaps 5-6 plain NN (``default``, ``default-kp``).
 
 Each writes its own file under ``--out`` (``synthetic-v1.json``, ``rendered-v1.json``,
 ``strecha_*.json``) and ``summary.json`` gathers ``{row: {"mAP5": .., "median": ..}}``
@@ -49,9 +50,9 @@ def _jobs(weights: str, out: Path) -> list[tuple[str, list[str]]]:
         ("rendered-v1", bench + ["--suite", "rendered-v1", "--methods", "bcl,default", "--json",
                                  str(out / "rendered-v1.json")]),
         ("strecha_gaps234_nn", strecha + ["--gaps", "2,3,4", "--match", "nn", "--methods",
-                                          "network,default,default-kp"]),
+                                          "network,network-pipeline,default,default-kp"]),
         ("strecha_gaps234_ratio", strecha + ["--gaps", "2,3,4", "--match", "ratio", "--methods",
-                                             "network,default,default-kp"]),
+                                             "network,network-pipeline,default,default-kp"]),
         ("strecha_gaps56_nn", strecha + ["--gaps", "5,6", "--match", "nn", "--methods",
                                          "default,default-kp"]),
     ]

@@ -203,8 +203,9 @@ STRECHA_GROUPS = (
     ("Strecha 1024 px, gaps 2-4, ratio 0.8 (60)", "strecha_gaps234_ratio"),
     ("Strecha 1024 px, gaps 5-6, plain NN (25)", "strecha_gaps56_nn"),
 )
-METHOD_LABELS = {"network": "network only", "default": "default path",
-                 "default-kp": "default, cv2.KeyPoints"}
+METHOD_LABELS = {"network": "network only",
+                 "network-pipeline": "network only, find_essential_bcl(refine=None)",
+                 "default": "default path", "default-kp": "default, cv2.KeyPoints"}
 
 
 def suites(old_eval: Path, new_eval: Path, labels: tuple[str, str]) -> str:

@@ -46,7 +46,7 @@ def test_jobs_pass_the_weights_to_every_bench_run(tmp_path):
         cmd = jobs[stem]
         assert cmd[cmd.index("--weights") + 1] == "v1"
     assert "bcl,default" in jobs["rendered-v1"] and "default" in jobs["synthetic-v1"]
-    assert "network,default,default-kp" in jobs["strecha_gaps234_ratio"]
+    assert "network,network-pipeline,default,default-kp" in jobs["strecha_gaps234_ratio"]
 
 
 def test_mcnemar_exact_known_values():
