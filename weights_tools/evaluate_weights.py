@@ -86,12 +86,23 @@ def measure(weights: str, out: Path, only: list[str] | None = None) -> dict:
         timings[stem] = round(time.time() - t0, 1)
         print(f"{stem}: {timings[stem]} s", flush=True)
     when = time.strftime("%Y-%m-%d %H:%M:%S %Z")
-    summary = {"weights": weights, "rows": summarise(out), "seconds": timings, "when": when}
+    summary = {"weights": weights, **weights_record(weights), "rows": summarise(out),
+               "seconds": timings, "when": when}
     if only is not None:   # keep the record of the first run; say what was re-measured when
         summary["when"] = previous.get("when", when)
         summary["rerun"] = previous.get("rerun", []) + [{"jobs": list(only), "when": when}]
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
     return summary
+
+
+def weights_record(weights: str) -> dict:
+    """``{"file", "sha256"}`` of the weights a measurement ran with: the resolved file (a
+    shipped name becomes its path) and the digest of its tensors that every load checks, so a
+    summary says which bytes it measured even after a shipped name points elsewhere."""
+    from bclfilter.weights import load_state_dict, resolve_weights
+
+    path = resolve_weights(weights)
+    return {"file": str(path), "sha256": load_state_dict(path)[1].get("sha256")}
 
 
 def summarise(out: Path) -> dict:

@@ -123,6 +123,11 @@ def test_measure_reruns_only_the_named_jobs_and_records_it(tmp_path, monkeypatch
     assert "strecha_gaps234_nn default" not in summary["rows"]     # the file was rewritten
     assert summary["rows"]["synthetic-v1 default 5%"]["mAP5"] == 31.0   # the others kept
     assert summary["when"] == "first" and summary["rerun"][0]["jobs"] == ["strecha_gaps234_nn"]
+    from bclfilter.weights import SHIPPED, load_state_dict, resolve_weights
+
+    # the shipped name is recorded with the file it resolved to and that file's tensor digest
+    assert summary["file"].endswith(SHIPPED["v1"])
+    assert summary["sha256"] == load_state_dict(resolve_weights("v1"))[1]["sha256"]
     assert json.loads((tmp_path / "a" / "summary.json").read_text()) == summary
     with pytest.raises(ValueError, match="unknown job"):
         ev.measure("v1", tmp_path / "a", only=["strecha_gaps99"])
