@@ -36,11 +36,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))   # its sibling script
 TAUS = (0.5, 1.0, 2.0)
 
 
-def normalise(x: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """Pixels ``(M, 2)`` -> normalised image coordinates ``(M, 2)``."""
-    return np.linalg.solve(K, np.c_[x, np.ones(len(x))].T).T[:, :2]
-
-
 def pose_error(E: np.ndarray, h1: np.ndarray, h2: np.ndarray, mask: np.ndarray, R_gt, t_gt
                ) -> float:
     """max(rotation, translation) error in degrees of the pose in E (cheirality on ``mask``)."""
@@ -71,7 +66,7 @@ def pair_errors(model, p, others: dict | None = None) -> dict[str, float]:
 
     x1, x2, _ = se.pts(p)
     K1, K2 = p["K1"], p["K2"]
-    h1, h2 = normalise(x1, K1), normalise(x2, K2)
+    h1, h2 = se._normalise(x1, K1), se._normalise(x2, K2)
     focal = np.mean([K1[0, 0], K1[1, 1], K2[0, 0], K2[1, 1]])
     x = torch.tensor(np.c_[h1, h2], dtype=torch.float32)[None]          # (1, N, 4)
     t_gt = p["t"] / np.linalg.norm(p["t"])
@@ -96,13 +91,8 @@ def pair_errors(model, p, others: dict | None = None) -> dict[str, float]:
     R, t = se.run_method("network", p)
     rows["network (its weights, kept N/4)"] = 180.0 if R is None else float(
         max(pose_error_deg(R, t, p["R"], p["t"])))
-    from bclfilter.evaluation import network_only_pose
-
     for r, m in (others or {}).items():
-        with torch.no_grad():
-            o = m(x)
-        xn = x[0].double().numpy()
-        R, t = network_only_pose(o.E_hat[0].double().numpy(), xn, o.residuals[0].double().numpy())
+        R, t = se._network_only(x1, x2, K1, K2, model=m)
         rows[f"network, keep ratio {r:g}"] = 180.0 if R is None else float(
             max(pose_error_deg(R, t, p["R"], p["t"])))
     rows["_inliers_1px"] = float((err_px < 1.0).sum())

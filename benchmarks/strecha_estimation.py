@@ -91,8 +91,14 @@ def make_pairs(gaps, match: str):
 
 
 def _normalise(x, K):
-    """Pixels ``(M, 2)`` -> normalised image coordinates ``(M, 2)``."""
-    return np.linalg.solve(K, np.c_[x, np.ones(len(x))].T).T[:, :2]
+    """Pixels ``(M, 2)`` -> normalised image coordinates ``(M, 2)``, float64 (the package's
+    ``bclfilter.geometry.normalize_keypoints``)."""
+    import torch
+
+    from bclfilter.geometry import normalize_keypoints
+
+    return normalize_keypoints(torch.from_numpy(np.asarray(x, np.float64)),
+                               torch.from_numpy(np.asarray(K, np.float64))).numpy()
 
 
 def pts(p):
@@ -122,11 +128,11 @@ def _scores(p):
     return np.array([d[(m.queryIdx, m.trainIdx)] for m in p["dm"]])
 
 
-def _network_only(x1, x2, K1, K2):
+def _network_only(x1, x2, K1, K2, model=None):
     """The paper's network-only pose on pixels ``x1, x2 (N, 2)``: ``(R, t)`` or ``(None, None)``.
 
-    The same model the pipeline would use (``$BCLFILTER_WEIGHTS`` or the shipped default, its
-    default precision), fed the K-normalised matches; the pose is
+    ``model`` (default: the one the pipeline would use, ``$BCLFILTER_WEIGHTS`` or the shipped
+    default at its default precision) is fed the K-normalised matches; the pose is
     ``bclfilter.evaluation.network_only_pose`` on the forward's ``E_hat`` and residuals, as the
     bench suites and the training validation score it.
     """
@@ -135,11 +141,13 @@ def _network_only(x1, x2, K1, K2):
     from bclfilter.evaluation import network_only_pose
     from bclfilter.weights import load_model
 
-    if "model" not in _NETWORK:
-        _NETWORK["model"] = load_model()
+    if model is None:
+        if "model" not in _NETWORK:
+            _NETWORK["model"] = load_model()
+        model = _NETWORK["model"]
     x = np.c_[_normalise(x1, K1), _normalise(x2, K2)]
     with torch.no_grad():
-        out = _NETWORK["model"](torch.tensor(x, dtype=torch.float32)[None])
+        out = model(torch.tensor(x, dtype=torch.float32)[None])
     return network_only_pose(out.E_hat[0].double().numpy(), x,
                              out.residuals[0].double().numpy())
 
