@@ -196,6 +196,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--essential-start", type=int, default=None,
                    help="first iteration with the essential loss (default: 4%% of --iters, "
                         "the paper's 20k of 500k)")
+    p.add_argument("--essential-weight", type=float, default=0.5,
+                   help="lambda of the essential loss (default: the paper's 0.5)")
     p.add_argument("--scene", choices=["outdoor", "indoor"], default="outdoor")
     p.add_argument("--h5", help="train on this OANet-layout HDF5 file instead of generated data")
     p.add_argument("--data", choices=["v1", "v2"], default="v1",
@@ -356,7 +358,8 @@ def train(args: argparse.Namespace) -> dict:
         ema_pairs = [(ema[k], live[k]) for k in ema]
     ess_start = args.essential_start if args.essential_start is not None else \
         BCLNetLoss.for_run(args.iters).essential_start
-    loss_fn = BCLNetLoss(essential_start=ess_start)
+    loss_fn = BCLNetLoss(essential_start=ess_start,
+                         essential_weight=args.essential_weight)
     pool = None
     if args.h5:
         draw = h5_source(args.h5, args.n, args.batch)

@@ -52,6 +52,19 @@ def test_time_limit_then_resume_matches_uninterrupted(tmp_path):
     assert all(torch.allclose(fa[k].float(), fb[k].float(), atol=1e-5) for k in fa)
 
 
+@pytest.mark.parametrize("weight", [0.5, 3.0])
+def test_essential_weight_reaches_the_logged_loss(tmp_path, weight):
+    out = tmp_path / "w"
+    res = train(build_parser().parse_args(SMALL + [
+        "--out", str(out), "--iters", "2", "--val-every", "0", "--essential-start", "0",
+        "--essential-weight", str(weight)]))
+    assert res["loss"]["essential_weight"] == weight
+    rows = [json.loads(x) for x in (out / "log.jsonl").read_text().splitlines()]
+    for r in (r for r in rows if r["kind"] == "train"):
+        assert r["ess"] > 0
+        assert r["loss"] == pytest.approx(r["cls"] + weight * r["ess"], rel=1e-5)
+
+
 def test_validation_writes_best_and_curves(tmp_path):
     out = tmp_path / "v"
     train(build_parser().parse_args(SMALL + ["--out", str(out), "--iters", "2",
