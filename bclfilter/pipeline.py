@@ -133,6 +133,15 @@ LOW_INLIER_RATIO = 0.05
 LOW_RATIO_MARGIN = 1.5
 #: PoseLib's iteration bound for that plain run (PoseLib's own default maximum).
 PLAIN_MAX_ITERS = 100_000
+#: For a suspect guided model (``LOW_INLIER_RATIO``), the estimator also runs on narrower
+#: best-ranked subsets, ``N / d`` points for each ``d`` here (at least ``NARROW_MIN``), and the
+#: best MSAC score on all points among the guided models wins before the plain run competes.
+#: On pairs with 2-4 % inliers the top N/4 holds too few inliers for the sampler while the
+#: top N/8 holds the right model (Strecha gaps 5-6, plain NN, fountain-P11 4-10 with the
+#: step-11,500 weights: top 500 16.0 deg / 50 inliers, top 250 0.3 deg / 60 inliers).
+#: Measured: README "Narrower guided runs". ``()`` turns it off.
+NARROW_DIVISORS = (8, 16)
+NARROW_MIN = 64
 
 Refine = Union[str, EssentialBackend, None]
 
@@ -427,6 +436,30 @@ def _candidates(mode: str, backend_name: str, n: int, kept, probabilities) -> tu
     return mode, cand
 
 
+def _narrow_guided(backend, model: _Model, x1n, x2n, threshold, rank, prob, max_iters
+                   ) -> tuple[_Model, np.ndarray | None, str]:
+    """The best of ``model`` and the estimator on narrower best-ranked subsets
+    (``NARROW_DIVISORS``), by MSAC score on all points: ``(model, its subset (None: the given
+    model's), "top" or "top N/d")``."""
+    n = len(x1n)
+    order = np.argsort(-rank, kind="stable")
+    best, best_score, which = model, msac_score(model.E, x1n, x2n, threshold), "top"
+    subset = None
+    for d in NARROW_DIVISORS:
+        k = max(n // d, NARROW_MIN)
+        if k >= n:
+            continue
+        sub = np.sort(order[:k])
+        est = backend.estimate(x1n[sub], x2n[sub], threshold, prob=prob, max_iters=max_iters)
+        if not est.ok:
+            continue
+        other = refit(_as_model(est), x1n, x2n, threshold)
+        score = msac_score(other.E, x1n, x2n, threshold)
+        if score < best_score:
+            best, best_score, which, subset = other, score, f"top N/{d}", sub
+    return best, subset, which
+
+
 def _finish(x1n, x2n, threshold, e_hat, scores, kept, network_ms, refine, focal, candidates,
             prob, max_iters, prior=None) -> PipelineResult:
     """Refinement (or not), the never-worse selection, the refit and verification of one pair
@@ -470,6 +503,11 @@ def _finish(x1n, x2n, threshold, e_hat, scores, kept, network_ms, refine, focal,
             if why is not None:
                 t1 = time.perf_counter()
                 low = why.startswith("low inlier ratio")
+                narrow = None
+                if low and mode == "top" and NARROW_DIVISORS:
+                    model, sub, narrow = _narrow_guided(backend, model, x1n, x2n, threshold,
+                                                        rank, prob, max_iters)
+                    cand = cand if sub is None else sub
                 plain = backend.estimate(
                     x1n, x2n, threshold, prob=prob,
                     max_iters=max(max_iters, PLAIN_MAX_ITERS) if low and
@@ -484,6 +522,8 @@ def _finish(x1n, x2n, threshold, e_hat, scores, kept, network_ms, refine, focal,
                     model, cand = other, np.arange(n, dtype=np.int64)
                 selection = {"reason": why, "kept": "plain" if won else "guided",
                              "ms": _ms(t1)}
+                if narrow is not None:
+                    selection["narrow"] = narrow
             if prior is not None and PRIOR_MODE == "second" and prior.sum() >= MIN_CANDIDATES:
                 # a second opinion: the estimator on the prior's matches, merged by MSAC score
                 sel = np.flatnonzero(prior)

@@ -239,3 +239,48 @@ def test_top_candidates_widen_to_the_network_verified_count(monkeypatch):
     monkeypatch.setattr(pipeline, "TOP_VERIFIED", 0.0)            # the former rule: N / 4
     assert len(pipeline._candidates("top", "POSELIB", n, kept, prob)[1]) == 500
     assert len(pipeline._candidates("top", "POSELIB", 300, kept[:75], prob[:300])[1]) == 300
+
+
+def _narrow_case(seed=3):
+    """A pair with 2 % inliers (about 5 % with the outliers that fall within the label's
+    threshold by chance) whose ranking puts every labelled inlier in the best 250 of 2000,
+    then 250 outliers: the top N/4 holds half the inliers' share of the top N/8. Outliers are
+    uniform (no locally consistent lies that a wrong E could explain)."""
+    p = generate_pairs(seed, 1, SyntheticConfig.from_dict(
+        {"n_points": 2000, "inlier_ratio": 0.02, "noise_px": 0.5, "outlier_mix": (1, 0, 0)}))[0]
+    f = np.mean([p.K1[0, 0], p.K1[1, 1], p.K2[0, 0], p.K2[1, 1]])
+    x1, x2, th = p.xs[:, :2].astype(np.float64), p.xs[:, 2:].astype(np.float64), 2.0 / f
+    inl = p.ys < 1e-4
+    rng = np.random.default_rng(seed)
+    out = rng.permutation(np.flatnonzero(~inl))
+    rank = rng.uniform(0.0, 0.5, len(inl))
+    top = np.r_[np.flatnonzero(inl), out[:250 - inl.sum()]]
+    rank[top] = rng.uniform(0.9, 1.0, len(top))
+    rank[out[250 - inl.sum():500 - inl.sum()]] = rng.uniform(0.5, 0.9, 250)
+    return p, x1, x2, th, f, inl, rank
+
+
+def test_narrow_guided_runs_find_the_model_a_wrong_guided_one_missed():
+    from bclfilter.pipeline import _Model, _narrow_guided
+
+    p, x1, x2, th, f, inl, rank = _narrow_case()
+    assert 30 <= inl.sum() <= 150
+    wrong = _Model(essential_projection(np.random.default_rng(0).normal(size=(3, 3))))
+    best, subset, which = _narrow_guided(get_backend("POSELIB", focal=f), wrong, x1, x2, th,
+                                         rank, 0.999, 10000)
+    assert which in ("top N/8", "top N/16")
+    assert len(subset) == {"top N/8": 250, "top N/16": 125}[which]
+    assert set(subset) <= set(np.argsort(-rank, kind="stable")[:250])
+    found = verify(best.E, x1, x2, th)
+    assert found[inl].mean() > 0.9 and found[~inl].mean() < 0.01
+
+
+def test_narrow_guided_runs_keep_a_better_guided_model():
+    from bclfilter.pipeline import _Model, _narrow_guided
+
+    p, x1, x2, th, f, inl, rank = _narrow_case()
+    true = _Model(np.asarray(p.E, np.float64) / np.linalg.norm(p.E))
+    rank = (~inl).astype(float)  # adversarial: the narrow subsets hold outliers only
+    best, subset, which = _narrow_guided(get_backend("POSELIB", focal=f), true, x1, x2, th,
+                                         rank, 0.999, 10000)
+    assert which == "top" and subset is None and best is true
