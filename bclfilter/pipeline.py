@@ -40,8 +40,9 @@ Rules (the same in every path, so the mask always agrees with the returned E):
   points, near-constant probabilities, a best-ranked quarter no richer in inliers than the
   whole), the same estimator also runs plainly on all points and the lower
   :func:`msac_score` on all points wins (after a suspect guided model, only with
-  ``LOW_RATIO_MARGIN`` times its inliers);
-  ``selection`` reports it and its cost.
+  ``LOW_RATIO_MARGIN`` times its inliers, and PoseLib on the narrower best-ranked subsets of
+  ``NARROW_DIVISORS`` competes with the guided model first); ``selection`` reports it
+  (``"narrow"``: which guided subset won) and its cost.
 * **Keypoint prior** (``priors``): a mask from an independent filter (AdaLAM on cv2.KeyPoint
   frames, ``bclfilter.adalam``), combined as ``PRIOR_MODE`` says.
 * **Fallback.** The named estimator (PoseLib when none was named) on all points, with the
