@@ -445,11 +445,12 @@ def _narrow_guided(backend, model: _Model, x1n, x2n, threshold, rank, prob, max_
     n = len(x1n)
     order = np.argsort(-rank, kind="stable")
     best, best_score, which = model, msac_score(model.E, x1n, x2n, threshold), "top"
-    subset = None
+    subset, tried = None, set()
     for d in NARROW_DIVISORS:
         k = max(n // d, NARROW_MIN)
-        if k >= n:
+        if k >= n or k in tried:  # small N: N/8 and N/16 both floor at NARROW_MIN
             continue
+        tried.add(k)
         sub = np.sort(order[:k])
         est = backend.estimate(x1n[sub], x2n[sub], threshold, prob=prob, max_iters=max_iters)
         if not est.ok:

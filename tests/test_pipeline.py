@@ -284,3 +284,21 @@ def test_narrow_guided_runs_keep_a_better_guided_model():
     best, subset, which = _narrow_guided(get_backend("POSELIB", focal=f), true, x1, x2, th,
                                          rank, 0.999, 10000)
     assert which == "top" and subset is None and best is true
+
+
+def test_narrow_guided_runs_try_each_subset_size_once():
+    from bclfilter.pipeline import NARROW_MIN, _Model, _narrow_guided
+
+    p, x1, x2, th, f = _pair(0, n=300, inlier_ratio=0.3)
+    sizes = []
+
+    class Recorder:
+        name = "POSELIB"
+
+        def estimate(self, a, b, threshold, **kw):
+            sizes.append(len(a))
+            return get_backend("POSELIB", focal=f).estimate(a, b, threshold, **kw)
+
+    wrong = _Model(essential_projection(np.random.default_rng(0).normal(size=(3, 3))))
+    _narrow_guided(Recorder(), wrong, x1, x2, th, np.linspace(1, 0, 300), 0.999, 1000)
+    assert sizes == [NARROW_MIN]  # 300 // 8 and 300 // 16 are both below the floor
