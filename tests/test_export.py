@@ -61,12 +61,15 @@ def _check_against_eager(exported, model, scenes):
         kept, w = exported.graph(torch.cat([x, x]))  # B = 2: the batch dim is dynamic too
         assert kept.shape == (2, n // 4) and w.shape == (2, n // 4)
         assert torch.equal(kept[0], kept[1])
-        assert set(kept[0].tolist()) == set(ref.kept[1][0].tolist())      # the same points
+        # the same points, but for a tie at the N/4 cut: float32 rounding differs (the export
+        # uses the "reference" graph convolution), which may swap the last kept point
+        a, b = set(kept[0].tolist()), set(ref.kept[1][0].tolist())
+        assert len(a - b) <= 1 and len(b - a) <= 1
         order = {int(i): j for j, i in enumerate(ref.kept[1][0])}
-        w_ref = ref.eight_point_weights[0, [order[int(i)] for i in kept[0]]]
-        # float32 rounding differs (the export uses the "reference" graph convolution, and
-        # exp() of the weight logit amplifies it): a few per cent in L1 at most
-        assert (w[0] - w_ref).abs().sum() / w_ref.abs().sum() < 0.05
+        both = [j for j, i in enumerate(kept[0].tolist()) if i in b]
+        w_ref = ref.eight_point_weights[0, [order[int(kept[0][j])] for j in both]]
+        # exp() of the weight logit amplifies the rounding: a few per cent in L1 at most
+        assert (w[0, both] - w_ref).abs().sum() / w_ref.abs().sum() < 0.05
         out = exported(x.double())
         e, e_ref = out.E_hat[0], ref.E_hat[0].double()
         assert torch.allclose(e * torch.sign((e * e_ref).sum()), e_ref, atol=1e-2)

@@ -134,7 +134,9 @@ def test_boundary_checks(model64, pairs):
     with pytest.raises(ValueError, match="finite"):
         find_essential_torch(bad, t2, K, model=model64)
     with warnings.catch_warnings():  # NaN at a padded (invalid) point is fine
-        warnings.simplefilter("error")
+        warnings.simplefilter("error", RuntimeWarning)  # numpy / torch on a NaN
+        # (a fallback on this small pair is a property of the weights, reported as a
+        # BCLFilterWarning; not what this checks)
         mask = torch.ones(160, dtype=torch.bool)
         mask[3] = False
         with torch.no_grad():
