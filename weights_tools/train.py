@@ -196,8 +196,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--essential-start", type=int, default=None,
                    help="first iteration with the essential loss (default: 4%% of --iters, "
                         "the paper's 20k of 500k)")
-    p.add_argument("--essential-weight", type=float, default=0.5,
-                   help="lambda of the essential loss (default: the paper's 0.5)")
+    p.add_argument("--essential-weight", type=float, default=BCLNetLoss.essential_weight,
+                   help="lambda of the essential loss (default: the paper's, "
+                        f"{BCLNetLoss.essential_weight})")
     p.add_argument("--scene", choices=["outdoor", "indoor"], default="outdoor")
     p.add_argument("--h5", help="train on this OANet-layout HDF5 file instead of generated data")
     p.add_argument("--data", choices=["v1", "v2"], default="v1",
