@@ -67,9 +67,10 @@ def synthetic_source(n: int, batch: int, scene: str = "outdoor") -> Callable:
 
 
 def v2_source(batch: int, mix: MixConfig, pool=None) -> Callable:
-    """``rng -> batch dict`` of training data v2 (``pool``: a PoolReader or None)."""
-    def draw(rng: np.random.Generator) -> dict:
-        return sample_v2_batch(rng, batch, mix, pool)
+    """``(rng, n=None) -> batch dict`` of training data v2 (``pool``: a PoolReader or None;
+    ``n``: force N, default drawn from ``rng``)."""
+    def draw(rng: np.random.Generator, n: int | None = None) -> dict:
+        return sample_v2_batch(rng, batch, mix, pool, n=n)
     return draw
 
 
@@ -105,6 +106,77 @@ def to_tensors(batch: dict, device: torch.device) -> tuple[torch.Tensor, ...]:
             torch.as_tensor(virt, dtype=torch.float32, device=device))
 
 
+# ----------------------------------------------------------------------------- data parallel
+class ProcessGroup:
+    """The processes of a data-parallel run (``--procs``) and the few collectives the loop
+    needs; ``size == 1`` (the default run) has no process group and every call is local.
+
+    Every process holds the same model, optimiser and schedule (same initial weights, the same
+    averaged gradient at every step), draws its own ``--batch / --procs`` pairs from its own
+    random stream, and takes part in every collective in the same order.
+    """
+
+    def __init__(self, rank: int = 0, size: int = 1):
+        self.rank, self.size = int(rank), int(size)
+
+    @property
+    def main(self) -> bool:
+        return self.rank == 0
+
+    def mean_(self, tensors: list[torch.Tensor]) -> None:
+        """Average ``tensors`` over the processes, in place (one all-reduce of one buffer)."""
+        if self.size == 1 or not tensors:
+            return
+        import torch.distributed as dist
+        flat = torch.cat([t.detach().reshape(-1).float() for t in tensors])
+        dist.all_reduce(flat)
+        flat /= self.size
+        i = 0
+        for t in tensors:
+            t.copy_(flat[i:i + t.numel()].view_as(t))
+            i += t.numel()
+
+    def all_true(self, flag: bool) -> bool:
+        """``flag`` and the same on every other process."""
+        if self.size == 1:
+            return bool(flag)
+        import torch.distributed as dist
+        v = torch.tensor([1 if flag else 0], dtype=torch.int64)
+        dist.all_reduce(v, op=dist.ReduceOp.MIN)
+        return bool(v.item())
+
+    def from_main(self, value: int) -> int:
+        """The main process's ``value`` on every process (a decision only it takes)."""
+        if self.size == 1:
+            return int(value)
+        import torch.distributed as dist
+        v = torch.tensor([int(value)], dtype=torch.int64)
+        dist.broadcast(v, src=0)
+        return int(v.item())
+
+    def gather(self, obj) -> list:
+        """``[obj of process 0, obj of process 1, ...]`` on every process."""
+        if self.size == 1:
+            return [obj]
+        import torch.distributed as dist
+        out = [None] * self.size
+        dist.all_gather_object(out, obj)
+        return out
+
+    def barrier(self) -> None:
+        if self.size > 1:
+            import torch.distributed as dist
+            dist.barrier()
+
+
+def shared_n(seed: int, step: int, n_range: tuple[int, int]) -> int:
+    """N of step ``step`` of a data-parallel v2 run: the same on every process (each step waits
+    for the slowest process, so all draw equal N), from its own stream so that it depends only
+    on ``(seed, step)`` (a resume needs no extra state)."""
+    from bclfilter.data.mix import sample_n
+    return sample_n(np.random.default_rng([int(seed), 7_919, int(step)]), tuple(n_range))
+
+
 # ----------------------------------------------------------------------------- schedule
 def lr_lambda(total: int, warmup: int, final_frac: float) -> Callable[[int], float]:
     def f(step: int) -> float:
@@ -131,9 +203,12 @@ def load_init_weights(model: BCLNet, path: str) -> None:
 
 
 def save_checkpoint(path: Path, model, optim, sched, step: int, rng: np.random.Generator,
-                    best: dict, args: argparse.Namespace, ema: dict | None = None) -> None:
+                    best: dict, args: argparse.Namespace, ema: dict | None = None,
+                    extra: dict | None = None) -> None:
+    """``last.pt``; ``extra``: more entries (a data-parallel run's per-process RNG states)."""
     tmp = path.with_suffix(".tmp")
-    torch.save({"model": model.state_dict(), "ema": ema, "optimizer": optim.state_dict(),
+    torch.save({**(extra or {}),
+                "model": model.state_dict(), "ema": ema, "optimizer": optim.state_dict(),
                 "scheduler": sched.state_dict(), "step": step,
                 "numpy_rng": json.dumps(rng.bit_generator.state),
                 "torch_rng": torch.get_rng_state(), "best": best,
@@ -231,7 +306,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--log-every", type=int, default=25)
     p.add_argument("--ckpt-every", type=int, default=100)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--threads", type=int, default=None)
+    p.add_argument("--threads", type=int, default=None,
+                   help="torch threads (per process with --procs; default there 1)")
+    p.add_argument("--procs", type=int, default=1,
+                   help="data-parallel training processes on this machine (gloo; gradients "
+                        "averaged every step; --batch is the whole batch, split evenly; each "
+                        "process draws its own pairs, all of one N per step). On this 2-core "
+                        "Xeon two one-thread processes train faster than one two-thread one "
+                        "(README, Training)")
     p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     p.add_argument("--time-limit", type=float, default=None,
                    help="stop (saving last.pt) after this many seconds")
@@ -320,8 +402,16 @@ def plot_curves(log_path: Path, png: Path) -> None:
     plt.close(fig)
 
 
-def train(args: argparse.Namespace) -> dict:
-    """Run (or continue) training; returns the best validation record."""
+def train(args: argparse.Namespace, group: ProcessGroup | None = None) -> dict:
+    """Run (or continue) training; returns the best validation record.
+
+    ``group``: this process's place in a data-parallel run (``--procs``; :func:`main` starts
+    the processes); None = a single process.
+    """
+    group = group or ProcessGroup()
+    if args.batch % group.size:
+        raise ValueError(f"--batch {args.batch} must be a multiple of --procs {group.size}")
+    local_batch = args.batch // group.size
     if args.threads:
         torch.set_num_threads(args.threads)
     device = torch.device(args.device)
@@ -336,19 +426,27 @@ def train(args: argparse.Namespace) -> dict:
     optim = torch.optim.Adam(model.parameters(), lr=args.lr)
     sched = torch.optim.lr_scheduler.LambdaLR(optim, lr_lambda(args.iters, args.warmup,
                                                                args.lr_final))
-    rng = np.random.default_rng(args.seed)
+    # process 0 draws from --seed as a single process does; process r > 0 from (seed, r)
+    rng = np.random.default_rng(args.seed if group.main else [args.seed, group.rank])
     step, best = 0, {"mAP5": -1.0, "f1": -1.0}
     if ckpt:
         model.load_state_dict(ckpt["model"], strict=True)
         optim.load_state_dict(ckpt["optimizer"])
         sched.load_state_dict(ckpt["scheduler"])
         step, best = ckpt["step"], ckpt["best"]
-        rng.bit_generator.state = json.loads(ckpt["numpy_rng"])
-        torch.set_rng_state(ckpt["torch_rng"])
+        ranks = ckpt.get("numpy_rng_ranks")
+        if ranks is not None and len(ranks) == group.size:   # the same processes again
+            rng.bit_generator.state = json.loads(ranks[group.rank])
+            torch.set_rng_state(ckpt["torch_rng_ranks"][group.rank])
+        elif group.main:
+            rng.bit_generator.state = json.loads(ckpt["numpy_rng"])
+            torch.set_rng_state(ckpt["torch_rng"])
+        else:  # more processes than the checkpoint had: a fresh stream per (seed, rank, step)
+            rng = np.random.default_rng([args.seed, group.rank, step])
     if not 0.0 <= args.ema < 1.0:
         raise ValueError(f"--ema must be in [0, 1) (0 = off), got {args.ema}")
     ema = None
-    if args.ema > 0:  # every floating entry of the state dict: parameters and BN statistics
+    if args.ema > 0 and group.main:  # every floating entry of the state dict: parameters and BN statistics
         saved = ckpt.get("ema") if ckpt else None
         ema = ({k: v.clone() for k, v in saved.items()} if saved else
                {k: v.detach().clone() for k, v in model.state_dict().items()
@@ -363,31 +461,37 @@ def train(args: argparse.Namespace) -> dict:
                          essential_weight=args.essential_weight)
     pool = None
     if args.h5:
-        draw = h5_source(args.h5, args.n, args.batch)
+        draw = h5_source(args.h5, args.n, local_batch)
     elif args.data == "v2":
         if args.pool_dir is not None:
             from bclfilter.data.pool import PoolReader, start_background_fill
-            if args.pool_pairs > 0 and args.pool_workers > 0:
+            if args.pool_pairs > 0 and args.pool_workers > 0 and group.main:
                 start_background_fill(args.pool_dir, args.pool_pairs, seed=args.pool_seed,
                                       variant=args.pool_variant, workers=args.pool_workers)
             elif not (args.pool_dir / "manifest.json").is_file():
                 raise ValueError(f"--pool-dir {args.pool_dir} is not a pool; give --pool-pairs "
                                  "to fill it")
             pool = PoolReader(args.pool_dir)
-            pool.refresh(ckpt.get("pool_size", 0) if ckpt else None)
+            # every process uses the pool size the main process found (or the checkpoint's)
+            pool.refresh(group.from_main(pool.refresh(ckpt.get("pool_size", 0) if ckpt
+                                                      else None)) if group.size > 1
+                         else (ckpt.get("pool_size", 0) if ckpt else None))
         mix = MixConfig(n_range=tuple(args.n_range), rendered_share=args.rendered_share,
                         v1_share=args.v1_share)
         if args.compile is None:  # N changes every batch: a compiled step would keep recompiling
             args.compile = False
-        draw = v2_source(args.batch, mix, pool)
+        draw = v2_source(local_batch, mix, pool)
     else:
-        draw = synthetic_source(args.n, args.batch, args.scene)
+        draw = synthetic_source(args.n, local_batch, args.scene)
     args._pool_size = pool.size if pool is not None else 0
-    vals = validation_sets(args) if args.val_every > 0 else None
+    vals = validation_sets(args) if args.val_every > 0 and group.main else None
+    do_val = args.val_every > 0
     pairs_last, time_last = step * args.batch, time.time()
     log_path, png = args.out / "log.jsonl", args.out / "curves.png"
 
     def log(row: dict) -> None:
+        if not group.main:
+            return
         with open(log_path, "a") as fh:
             fh.write(json.dumps(row) + "\n")
 
@@ -424,11 +528,11 @@ def train(args: argparse.Namespace) -> dict:
         # threads change the throughput, not the result: logged beside, not as a change
         log({"kind": "resume", "step": step, "time": elapsed0, "changed": changed,
              "threads": args.threads})
-        if changed:
+        if changed and group.main:
             print(f"resuming at step {step} with changed settings: {changed}", file=sys.stderr)
     t0 = time.time()
     bar = None
-    if not args.no_progress:
+    if not args.no_progress and group.main:
         try:
             from tqdm import tqdm
             bar = tqdm(total=args.iters, initial=step, dynamic_ncols=True, file=sys.stderr)
@@ -439,10 +543,15 @@ def train(args: argparse.Namespace) -> dict:
     use_compile = args.compile if args.compile is not None else \
         compile_supported(device)[0] and args.iters >= COMPILE_MIN_ITERS
     step_model = compile_model(model) if use_compile else model   # eager fallback inside
-    print(f"training step: precision {step_precision}, compile {bool(use_compile)}",
-          file=sys.stderr)
+    if group.main:
+        print(f"training step: precision {step_precision}, compile {bool(use_compile)}"
+              + (f", {group.size} processes" if group.size > 1 else ""), file=sys.stderr)
+    params = list(model.parameters())
+    buffers = [b for b in model.buffers() if b.is_floating_point()]
     while step < args.iters:
-        xs, ys, virt = to_tensors(draw(rng), device)
+        batch = (draw(rng, n=shared_n(args.seed, step, args.n_range))
+                 if group.size > 1 and args.data == "v2" and not args.h5 else draw(rng))
+        xs, ys, virt = to_tensors(batch, device)
         optim.zero_grad(set_to_none=True)
         skipped = None
         try:
@@ -453,11 +562,23 @@ def train(args: argparse.Namespace) -> dict:
                 skipped = f"non-finite loss ({float(loss)})"
             else:
                 loss.backward()
-                if not all(torch.isfinite(q.grad).all() for q in model.parameters()
-                           if q.grad is not None):
-                    skipped = "non-finite gradient"
         except torch.linalg.LinAlgError as exc:   # e.g. eigh of a NaN eight-point system
             skipped = f"{type(exc).__name__}: {str(exc).splitlines()[0]}"
+        if not group.all_true(skipped is None) and skipped is None:
+            skipped = "a bad batch in another process"   # every process skips the step
+        if skipped is None and group.size > 1:   # the whole batch's gradient: the mean
+            for q in params:
+                if q.grad is None:
+                    q.grad = torch.zeros_like(q)
+            group.mean_([q.grad for q in params])
+        if skipped is None and not all(torch.isfinite(q.grad).all() for q in params
+                                       if q.grad is not None):
+            skipped = "non-finite gradient"
+        if group.size > 1:
+            # BatchNorm's running statistics follow each process's own pairs: average them
+            # every step (36k numbers), so that every process holds the same state always (and
+            # the weight average sees the averaged statistics)
+            group.mean_(buffers)
         if skipped is None:
             optim.step()
             if ema is not None:
@@ -467,7 +588,8 @@ def train(args: argparse.Namespace) -> dict:
         else:  # a bad batch must not poison the weights: no update, the schedule moves on
             optim.zero_grad(set_to_none=True)
             log({"kind": "skipped", "step": step + 1, "reason": skipped})
-            print(f"step {step + 1}: skipped the update ({skipped})", file=sys.stderr)
+            if group.main:
+                print(f"step {step + 1}: skipped the update ({skipped})", file=sys.stderr)
             parts = {"loss": float("nan")}
         sched.step()
         step += 1
@@ -475,6 +597,11 @@ def train(args: argparse.Namespace) -> dict:
             bar.update(1)
             bar.set_postfix(loss=f"{parts['loss']:.3f}", best_mAP5=f"{best['mAP5']:.3f}")
         if step % args.log_every == 0 or step == args.iters:
+            if group.size > 1 and "cls" in parts:   # the logged loss: the mean over processes
+                keys = sorted(parts)
+                v = torch.tensor([parts[k] for k in keys], dtype=torch.float64)
+                group.mean_([v])
+                parts = {k: float(x) for k, x in zip(keys, v)}
             now = time.time()
             rate = (step * args.batch - pairs_last) / max(now - time_last, 1e-9) * 3600.0
             pairs_last, time_last = step * args.batch, now
@@ -484,16 +611,35 @@ def train(args: argparse.Namespace) -> dict:
             log({"kind": "train", "step": step, "lr": sched.get_last_lr()[0],
                  "time": now - t0 + elapsed0, "samples": step * args.batch,
                  "pairs_seen": step * args.batch, "pairs_per_hour": rate, **extra, **parts})
-        if vals is not None and (step % args.val_every == 0 or step == args.iters):
-            validate()
-            model.train()
-        if pool is not None and step % args.pool_refresh == 0:
-            args._pool_size = pool.refresh()
         timed_out = args.time_limit is not None and time.time() - t0 > args.time_limit
-        timed_out = timed_out or (args.stop_after is not None and step >= args.stop_after)
-        if step % args.ckpt_every == 0 or step == args.iters or timed_out:
+        timed_out = bool(group.from_main(timed_out or (args.stop_after is not None
+                                                       and step >= args.stop_after)))
+        val_now = do_val and (step % args.val_every == 0 or step == args.iters)
+        ckpt_now = step % args.ckpt_every == 0 or step == args.iters or timed_out
+        if val_now:
+            if vals is not None:
+                validate()
+                model.train()
+            group.barrier()   # the other processes wait for the main one's validation
+        if pool is not None and step % args.pool_refresh == 0:
+            args._pool_size = pool.refresh(group.from_main(pool.refresh())
+                                           if group.size > 1 else None)
+        if ckpt_now:
             args._elapsed = time.time() - t0 + elapsed0
-            save_checkpoint(args.out / "last.pt", model, optim, sched, step, rng, best, args, ema)
+            extra = None
+            if group.size > 1:   # every process's random streams, for an exact resume
+                sums = group.gather(float(torch.cat([q.detach().reshape(-1) for q in params])
+                                          .double().sum()))
+                if len(set(sums)) > 1:   # the averaged updates keep them equal, bit for bit
+                    raise RuntimeError(f"data-parallel processes hold different weights at "
+                                       f"step {step} (parameter sums {sums})")
+                states = group.gather((json.dumps(rng.bit_generator.state),
+                                       torch.get_rng_state()))
+                extra = {"numpy_rng_ranks": [a for a, _ in states],
+                         "torch_rng_ranks": [b for _, b in states]}
+            if group.main:
+                save_checkpoint(args.out / "last.pt", model, optim, sched, step, rng, best,
+                                args, ema, extra)
         if timed_out:
             stopped_early = True
             break
@@ -503,8 +649,39 @@ def train(args: argparse.Namespace) -> dict:
             "loss": asdict(loss_fn)}
 
 
+def _process(rank: int, args: argparse.Namespace, address: str) -> None:
+    """One process of a data-parallel run (``torch.multiprocessing.spawn`` entry point)."""
+    import torch.distributed as dist
+    dist.init_process_group("gloo", init_method=address, rank=rank, world_size=args.procs)
+    try:
+        result = train(args, ProcessGroup(rank, args.procs))
+        if rank == 0:
+            print(json.dumps(result, indent=2))
+    finally:
+        dist.destroy_process_group()
+
+
+def run_processes(args: argparse.Namespace) -> None:
+    """``--procs`` training processes on this machine (gloo over a local TCP port), each with
+    ``--threads`` threads (default 1)."""
+    import socket
+
+    import torch.multiprocessing as mp
+    if args.threads is None:
+        args.threads = 1
+    with socket.socket() as s:   # a free local port for the process group's rendezvous
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    mp.spawn(_process, args=(args, f"tcp://127.0.0.1:{port}"), nprocs=args.procs, join=True)
+
+
 def main(argv: list[str] | None = None) -> None:
     args = build_parser().parse_args(argv)
+    if args.procs < 1:
+        raise ValueError(f"--procs must be >= 1, got {args.procs}")
+    if args.procs > 1:
+        run_processes(args)
+        return
     result = train(args)
     print(json.dumps(result, indent=2))
 

@@ -247,3 +247,50 @@ def test_ema_averages_every_floating_entry_resumes_exactly_and_is_what_validatio
     assert all(torch.equal(fa["ema"][k], fb["ema"][k]) for k in fa["ema"])
     with pytest.raises(ValueError, match="--ema"):
         train(build_parser().parse_args(SMALL + ["--ema", "1.0", "--out", str(tmp_path / "b")]))
+
+
+# ----------------------------------------------------------------------------- --procs
+
+
+def test_two_processes_resume_exactly_and_keep_one_model(tmp_path):
+    """--procs 2: 4 steps straight == 2 steps, stop, --resume, 2 more (bitwise: weights, weight
+    average, both processes' random streams). Each checkpoint also checks that the two
+    processes hold the same weights (it raises otherwise), which they only do because every
+    step applies the gradient averaged over both."""
+    from bclfilter.data.pool import fill_pool
+    from weights_tools.train import main
+
+    pool = tmp_path / "pool"
+    fill_pool(pool, 2, seed=5, variant="tiny", shard_size=2)
+    full, part = tmp_path / "full", tmp_path / "part"
+    base = ["--clusters", "8", "--batch", "4", "--no-progress", "--log-every", "1",
+            "--warmup", "1", "--data", "v2", "--pool-dir", str(pool), "--pool-variant", "tiny",
+            "--pool-seed", "5", "--n-range", "48", "96", "--val-every", "0", "--threads", "1",
+            "--procs", "2", "--iters", "4", "--ema", "0.5", "--ckpt-every", "1"]
+    main(base + ["--out", str(full)])
+    main(base + ["--out", str(part), "--stop-after", "2"])
+    main(base + ["--out", str(part), "--resume", str(part / "last.pt")])
+    fa = torch.load(full / "last.pt", weights_only=True)
+    fb = torch.load(part / "last.pt", weights_only=True)
+    assert fa["step"] == fb["step"] == 4
+    assert all(torch.equal(fa["model"][k], fb["model"][k]) for k in fa["model"])
+    assert all(torch.equal(fa["ema"][k], fb["ema"][k]) for k in fa["ema"])
+    assert fa["numpy_rng_ranks"] == fb["numpy_rng_ranks"]
+    assert len(set(fa["numpy_rng_ranks"])) == 2          # one stream per process
+    rows = [[json.loads(x) for x in (d / "log.jsonl").read_text().splitlines()]
+            for d in (full, part)]
+    train_rows = [[r for r in rr if r["kind"] == "train"] for rr in rows]
+    assert [r["loss"] for r in train_rows[0]] == [r["loss"] for r in train_rows[1]]
+    assert train_rows[0][-1]["pairs_seen"] == 16          # --batch is the whole batch
+    assert [r["changed"] for r in rows[1] if r["kind"] == "resume"] == [{}]
+
+
+def test_procs_must_divide_the_batch(tmp_path):
+    from weights_tools.train import ProcessGroup
+
+    args = build_parser().parse_args(SMALL + ["--out", str(tmp_path), "--iters", "1"])
+    with pytest.raises(ValueError, match="multiple of --procs 3"):
+        train(args, ProcessGroup(0, 3))
+    with pytest.raises(ValueError, match="--procs must be >= 1"):
+        from weights_tools.train import main
+        main(SMALL + ["--out", str(tmp_path), "--procs", "0"])
