@@ -412,6 +412,9 @@ def train(args: argparse.Namespace, group: ProcessGroup | None = None) -> dict:
     if args.batch % group.size:
         raise ValueError(f"--batch {args.batch} must be a multiple of --procs {group.size}")
     local_batch = args.batch // group.size
+    if group.size > 1 and local_batch < 2:   # BatchNorm in training needs two per process
+        raise ValueError(f"--batch {args.batch} over --procs {group.size} leaves {local_batch} "
+                         "pair per process; BatchNorm in training needs at least 2")
     if args.threads:
         torch.set_num_threads(args.threads)
     device = torch.device(args.device)
@@ -649,9 +652,24 @@ def train(args: argparse.Namespace, group: ProcessGroup | None = None) -> dict:
             "loss": asdict(loss_fn)}
 
 
-def _process(rank: int, args: argparse.Namespace, address: str) -> None:
+def _die_with_parent(parent: int) -> None:
+    """End this process when the launching one ends (a stopped run must not leave its
+    processes training on and writing into ``--out``): Linux's parent-death signal."""
+    import ctypes
+    import os
+    import signal
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)   # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):   # not Linux: the launcher's own cleanup remains
+        return
+    if os.getppid() != parent:   # the launcher ended before the signal was armed
+        os._exit(1)
+
+
+def _process(rank: int, args: argparse.Namespace, address: str, parent: int) -> None:
     """One process of a data-parallel run (``torch.multiprocessing.spawn`` entry point)."""
     import torch.distributed as dist
+    _die_with_parent(parent)
     dist.init_process_group("gloo", init_method=address, rank=rank, world_size=args.procs)
     try:
         result = train(args, ProcessGroup(rank, args.procs))
@@ -664,6 +682,7 @@ def _process(rank: int, args: argparse.Namespace, address: str) -> None:
 def run_processes(args: argparse.Namespace) -> None:
     """``--procs`` training processes on this machine (gloo over a local TCP port), each with
     ``--threads`` threads (default 1)."""
+    import os
     import socket
 
     import torch.multiprocessing as mp
@@ -672,7 +691,8 @@ def run_processes(args: argparse.Namespace) -> None:
     with socket.socket() as s:   # a free local port for the process group's rendezvous
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    mp.spawn(_process, args=(args, f"tcp://127.0.0.1:{port}"), nprocs=args.procs, join=True)
+    mp.spawn(_process, args=(args, f"tcp://127.0.0.1:{port}", os.getpid()), nprocs=args.procs,
+             join=True)
 
 
 def main(argv: list[str] | None = None) -> None:

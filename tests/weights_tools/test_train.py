@@ -291,6 +291,66 @@ def test_procs_must_divide_the_batch(tmp_path):
     args = build_parser().parse_args(SMALL + ["--out", str(tmp_path), "--iters", "1"])
     with pytest.raises(ValueError, match="multiple of --procs 3"):
         train(args, ProcessGroup(0, 3))
+    with pytest.raises(ValueError, match="at least 2"):   # SMALL's batch 2 over 2 processes
+        train(args, ProcessGroup(0, 2))
     with pytest.raises(ValueError, match="--procs must be >= 1"):
         from weights_tools.train import main
         main(SMALL + ["--out", str(tmp_path), "--procs", "0"])
+
+
+def test_stopping_a_multi_process_run_stops_all_its_processes(tmp_path):
+    """SIGTERM to the launcher (what stopping a background run does) ends its training
+    processes too; they used to train on, writing into --out. Started as a shell starts a
+    background job (SIGINT ignored, inherited by the processes), so that the launcher's own
+    forwarding of SIGINT cannot end them: only the parent-death signal does."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "run"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "weights_tools.train", "--clusters", "8", "--batch", "4",
+         "--n-range", "48", "64", "--data", "v2", "--no-progress", "--log-every", "1",
+         "--val-every", "0", "--threads", "1", "--procs", "2", "--iters", "100000",
+         "--out", str(out)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    try:
+        log = out / "log.jsonl"
+
+        def rows() -> int:
+            return len(log.read_text().splitlines()) if log.is_file() else 0
+        deadline = time.time() + 120
+        while rows() < 3 and time.time() < deadline:   # training, a few steps in
+            time.sleep(0.5)
+        assert rows() >= 3, "the run did not start"
+        kids = subprocess.run(["pgrep", "-P", str(proc.pid)], capture_output=True,
+                              text=True).stdout.split()
+        assert len(kids) >= 2                             # the two training processes
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=30)
+        deadline = time.time() + 30
+        alive = kids
+        while alive and time.time() < deadline:
+            time.sleep(0.5)
+            alive = [k for k in kids if _running(int(k))]
+        assert not alive
+        n = rows()
+        time.sleep(3)
+        assert rows() == n                                # nothing writes into --out any more
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+
+
+def _running(pid: int) -> bool:
+    import os
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:   # a zombie (ended, not yet reaped) counts as ended
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().split(")")[-1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
