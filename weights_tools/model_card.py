@@ -41,16 +41,19 @@ def last_train_row(rows: list[dict], step: int) -> tuple[dict, float]:
 
 def phases(rows: list[dict], upto: int) -> list[dict]:
     """The run cut at its resumes, up to step ``upto``: per phase its first and last step, the
-    settings its resume changed, and its throughput (pairs per hour of wall time, measured
-    between the phase's first and last ``train`` rows)."""
-    out, cur = [], {"start": 0, "changed": {}, "train": []}
+    settings its resume changed, its threads and training processes (``--procs``: 1 until a
+    resume changes it, which the resume row records), and its throughput (pairs per hour of
+    wall time, measured between the phase's first and last ``train`` rows)."""
+    out, cur = [], {"start": 0, "changed": {}, "train": [], "procs": 1}
     for r in rows:
         if r.get("step", 0) > upto:
             break
         if r["kind"] == "resume":
             out.append(cur)
-            cur = {"start": r["step"], "changed": r.get("changed", {}), "train": [],
-                   "threads": r.get("threads")}
+            changed = r.get("changed", {})
+            procs = changed["procs"][1] if "procs" in changed else cur["procs"]
+            cur = {"start": r["step"], "changed": changed, "train": [],
+                   "threads": r.get("threads"), "procs": procs}
         elif r["kind"] == "train":
             cur["train"].append(r)
     out.append(cur)
@@ -62,7 +65,7 @@ def phases(rows: list[dict], upto: int) -> list[dict]:
         hours = (t[-1]["time"] - t[0]["time"]) / 3600.0
         pairs = t[-1]["pairs_seen"] - t[0]["pairs_seen"]
         result.append({"start": ph["start"], "end": t[-1]["step"], "changed": ph["changed"],
-                       "threads": ph.get("threads"),
+                       "threads": ph.get("threads"), "procs": ph["procs"],
                        "pairs_per_hour": pairs / hours if hours > 0 else float("nan")})
     return result
 
@@ -99,7 +102,9 @@ def section(weights: Path, log: Path, eval_old: Path, eval_new: Path,
     for ph in runs:
         changed = ", ".join(f"`{k}` {a} -> {b}" for k, (a, b) in ph["changed"].items()) \
             or ("-" if ph["start"] == 0 else "none (resumed as it was)")
-        threads = ("-" if ph.get("threads") is None else f"{ph['threads']}") + " | "
+        threads = ("-" if ph.get("threads") is None else
+                   f"{ph['procs']} processes x {ph['threads']}" if ph["procs"] > 1 else
+                   f"{ph['threads']}") + " | "
         lines.append(f"| {ph['start']:,}-{ph['end']:,} | {changed} | "
                      f"{threads if logged else ''}{ph['pairs_per_hour']:,.0f} |")
     vals = [r for r in rows if r["kind"] == "val" and r["step"] <= step]

@@ -41,6 +41,19 @@ def test_phases_split_at_resumes_and_measure_throughput():
     assert ph[0]["pairs_per_hour"] == 80.0 and ph[1]["pairs_per_hour"] == 80 * 36.0
     assert ph[1]["changed"] == {"v1_share": [0.0, 0.25]}
     assert ph[0]["threads"] is None and ph[1]["threads"] == 2
+    assert ph[0]["procs"] == ph[1]["procs"] == 1
+
+
+def test_phases_carry_the_process_count_until_a_resume_changes_it():
+    rows = [{"kind": "train", "step": 10, "time": 0.0, "pairs_seen": 80},
+            {"kind": "train", "step": 20, "time": 60.0, "pairs_seen": 160},
+            {"kind": "resume", "step": 20, "changed": {"procs": [1, 2]}, "threads": 1},
+            {"kind": "train", "step": 30, "time": 100.0, "pairs_seen": 240},
+            {"kind": "train", "step": 40, "time": 140.0, "pairs_seen": 320},
+            {"kind": "resume", "step": 40, "changed": {"iters": [50, 90]}, "threads": 1},
+            {"kind": "train", "step": 50, "time": 180.0, "pairs_seen": 400},
+            {"kind": "train", "step": 60, "time": 220.0, "pairs_seen": 480}]
+    assert [p["procs"] for p in phases(rows, upto=60)] == [1, 2, 2]
 
 
 def test_section_takes_every_number_from_the_file_log_and_evaluations(tmp_path):
