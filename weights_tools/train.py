@@ -7,6 +7,7 @@
         --device cuda --batch 32 --n 2000 --iters 500000          # the paper's setting
     python -m weights_tools.train --data v2 --pool-dir /work/cache/pool-v2 --pool-pairs 4000 \
         --out runs/v2 ...                                         # training data v2
+    python -m weights_tools.train ... --procs 2 --threads 1      # two data-parallel processes
 
 ``--data v2`` (:mod:`bclfilter.data.mix`) draws N per batch (256-4000) and mixes geometric pairs
 made on the fly with rendered pairs read from a disk pool (:mod:`bclfilter.data.pool`) that
