@@ -125,11 +125,12 @@ class ProcessGroup:
         return self.rank == 0
 
     def mean_(self, tensors: list[torch.Tensor]) -> None:
-        """Average ``tensors`` over the processes, in place (one all-reduce of one buffer)."""
+        """Average ``tensors`` (one dtype) over the processes, in place (one all-reduce of one
+        buffer, in their own dtype: the logged float64 loss parts stay float64)."""
         if self.size == 1 or not tensors:
             return
         import torch.distributed as dist
-        flat = torch.cat([t.detach().reshape(-1).float() for t in tensors])
+        flat = torch.cat([t.detach().reshape(-1) for t in tensors])
         dist.all_reduce(flat)
         flat /= self.size
         i = 0
@@ -681,19 +682,18 @@ def _process(rank: int, args: argparse.Namespace, address: str, parent: int) -> 
 
 
 def run_processes(args: argparse.Namespace) -> None:
-    """``--procs`` training processes on this machine (gloo over a local TCP port), each with
-    ``--threads`` threads (default 1)."""
+    """``--procs`` training processes on this machine (gloo; they meet through a file in a
+    fresh temporary folder, so no port can be taken in between), each with ``--threads``
+    threads (default 1)."""
     import os
-    import socket
+    import tempfile
 
     import torch.multiprocessing as mp
     if args.threads is None:
         args.threads = 1
-    with socket.socket() as s:   # a free local port for the process group's rendezvous
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    mp.spawn(_process, args=(args, f"tcp://127.0.0.1:{port}", os.getpid()), nprocs=args.procs,
-             join=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        mp.spawn(_process, args=(args, f"file://{tmp}/rendezvous", os.getpid()),
+                 nprocs=args.procs, join=True)
 
 
 def main(argv: list[str] | None = None) -> None:
