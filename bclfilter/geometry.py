@@ -28,6 +28,7 @@ __all__ = [
     "normalize_keypoints",
     "pose_error_deg",
     "recover_pose",
+    "reweighted_eight_point",
     "rotation_error_deg",
     "sampson_distance",
     "symmetric_epipolar_distance",
@@ -240,6 +241,38 @@ def _weighted_hartley(p: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
 def _affine(p: torch.Tensor, T: torch.Tensor) -> torch.Tensor:
     """``p (B, N, 2)`` mapped by the affine ``T (B, 3, 3)``."""
     return p @ T[:, :2, :2].transpose(1, 2) + T[:, :2, 2].unsqueeze(1)
+
+
+def reweighted_eight_point(x: torch.Tensor, weights: torch.Tensor, thresholds, *,
+                           conditioned: bool = False, start: torch.Tensor | None = None
+                           ) -> torch.Tensor:
+    """The weighted eight-point, re-solved with iteratively reweighted least squares.
+
+    First ``E = weighted_eight_point(x, weights)``; then, for each ``th`` in ``thresholds``,
+    ``E = weighted_eight_point(x, weights * th / (th + d))`` with ``d`` the squared symmetric
+    epipolar distance of every point under the current ``E``: the given weights times the
+    inlier score of the network's own verification (``th / (th + d)``, 1 on the epipolar curve,
+    0.5 at ``th``). A falling sequence of thresholds (e.g. ``1e-4 ... 1e-7``) narrows the
+    support step by step. Differentiable as the eight-point is. Hand-written: neither kornia
+    nor OpenCV has a weighted eight-point with per-point weights.
+
+    Args:
+        x: ``(B, N, 4)`` normalised correspondences ``[x1 y1 x2 y2]``.
+        weights: ``(B, N)`` weights, used as given.
+        thresholds: the re-solves' thresholds (normalised units, squared distances); empty
+            gives ``weighted_eight_point`` unchanged.
+        conditioned: as in :func:`weighted_eight_point`.
+        start: ``(B, 3, 3)`` the first solve, where the caller has it already (it must be
+            ``weighted_eight_point(x, weights, conditioned=conditioned)``).
+
+    Returns:
+        ``(B, 3, 3)`` unit-Frobenius-norm ``E``.
+    """
+    e = weighted_eight_point(x, weights, conditioned=conditioned) if start is None else start
+    for th in thresholds:
+        d = symmetric_epipolar_distance(x, e)
+        e = weighted_eight_point(x, weights * (th / (th + d)), conditioned=conditioned)
+    return e
 
 
 def symmetric_epipolar_distance(

@@ -649,7 +649,9 @@ def estimate_normalized_batch(model: BCLNet | None, pairs: Sequence[tuple[np.nda
             with torch.inference_mode():
                 out = model(x.to(device=dev, dtype=dtype))
             e_hat = out.E_hat.double().cpu().numpy()
-            scores = out.scores.double().cpu().numpy()
+            # network only: the verification of its E; an estimator: the ranking it is
+            # guided by (the first solve's scores; the same where the config has no re-solves)
+            scores = (out.scores if refine is None else out.guide_scores).double().cpu().numpy()
             kept = out.kept[1].cpu().numpy().astype(np.int64)
             net_ms = _ms(t0) / len(chunk)
             for j, i in enumerate(chunk):

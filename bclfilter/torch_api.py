@@ -203,7 +203,8 @@ def find_essential_torch(kpts1: torch.Tensor, kpts2: torch.Tensor, K1: torch.Ten
             sel = idx_of[i]
             kept_rows[i] = sel[out.kept[1][j]]
             n2 = max(n2, len(kept_rows[i]))
-            scores = out.scores[j].to(f64).clamp(0.0, 1.0)
+            # as the numpy API: the ranking of a guided estimator is the first solve's scores
+            scores = (out.scores if name is None else out.guide_scores)[j].to(f64).clamp(0.0, 1.0)
             if name is None:
                 e = _essential_projection(out.E_hat[j].to(f64))
                 d = sampson_distance(xs[j][None], e[None])[0]
@@ -274,7 +275,7 @@ def _numpy_finish(xn, thr_n, out, j, name, focal, prob, max_iters, reason):
     (``bclfilter.pipeline``) does it."""
     from .pipeline import _fallback, _finish
 
-    scores = out.scores[j].detach().double().cpu().numpy()
+    scores = (out.scores if name is None else out.guide_scores)[j].detach().double().cpu().numpy()
     kept = out.kept[1][j].detach().cpu().numpy().astype(np.int64)
     if name is None:  # the network-only result was degenerate
         return _fallback(xn[:, :2], xn[:, 2:], float(thr_n), reason, prob=prob,

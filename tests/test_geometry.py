@@ -518,3 +518,54 @@ def test_conditioned_eight_point_recovers_true_E_and_beats_official_on_narrow_fo
     noisy = x + torch.randn(x.shape, generator=g, dtype=torch.float64) * 1e-3
     assert err(weighted_eight_point(noisy, w, conditioned=True)) < \
         err(weighted_eight_point(noisy, w)) * 0.8
+
+
+def _two_view_with_outliers(seed=5, n_in=200, n_out=100):
+    """Noiseless inliers of a known E plus uniform outliers, float64, and the unit true E."""
+    from bclfilter.geometry import essential_from_pose
+
+    g = torch.Generator().manual_seed(seed)
+    R = torch.tensor(cv2.Rodrigues(np.array([0.02, 0.15, -0.04]))[0], dtype=torch.float64)
+    t = torch.tensor([1.0, 0.05, 0.2], dtype=torch.float64)
+    E_true = essential_from_pose(R[None], t[None])[0]
+    X = torch.cat([torch.rand(n_in, 2, generator=g, dtype=torch.float64) * 2 - 1,
+                   torch.rand(n_in, 1, generator=g, dtype=torch.float64) * 4 + 4], dim=1)
+    x1 = X[:, :2] / X[:, 2:]
+    Xc = X @ R.T + t
+    x2 = Xc[:, :2] / Xc[:, 2:]
+    outl = torch.rand(n_out, 4, generator=g, dtype=torch.float64) * 0.5 - 0.25
+    x = torch.cat([torch.cat([x1, x2], dim=1), outl])[None]
+    return x, E_true / E_true.norm()
+
+
+def test_reweighted_eight_point_rejects_weighted_outliers_and_reduces_to_one_solve():
+    """With 11 % of the weight on outliers (a third of the points at a quarter of the inliers'
+    weight, a selective but imperfect network) one solve is far off; the re-solves with falling
+    thresholds (the network's verification score) recover E; no thresholds = one solve."""
+    from bclfilter.geometry import reweighted_eight_point, weighted_eight_point
+
+    x, E_true = _two_view_with_outliers()
+    w = torch.ones(1, x.shape[1], dtype=torch.float64)
+    w[0, 200:] = 0.25
+
+    def err(E):
+        E = E[0] / E[0].norm()
+        return min((E - E_true).norm().item(), (E + E_true).norm().item())
+
+    once = weighted_eight_point(x, w, conditioned=True)
+    assert torch.equal(reweighted_eight_point(x, w, (), conditioned=True), once)
+    assert err(once) > 1.0
+    ths = np.geomspace(1e-4, 1e-7, 10)
+    three = np.geomspace(1e-4, 1e-7, 3)
+    assert err(reweighted_eight_point(x, w, three, conditioned=True)) < 0.01
+    assert err(reweighted_eight_point(x, w, ths, conditioned=True)) < 1e-3
+
+
+def test_reweighted_eight_point_is_differentiable():
+    from bclfilter.geometry import reweighted_eight_point
+
+    x, _ = _two_view_with_outliers(n_in=40, n_out=10)
+    w = torch.rand(1, x.shape[1], dtype=torch.float64, requires_grad=True)
+    E = reweighted_eight_point(x, w, (1e-4, 1e-5), conditioned=True)
+    (E[0, 0, 1] * E[0, 1, 0]).backward()
+    assert w.grad is not None and torch.isfinite(w.grad).all() and w.grad.abs().sum() > 0

@@ -14,6 +14,13 @@ dict, checked by every load. ``--add-digest FILE`` adds (or renews) it in an exi
 keeps its tensors bit-identical:
 
     python -m weights_tools.export_weights --add-digest bclfilter/weights/bclnet_outdoor_synth_v1.pt
+
+``--set KEY=VALUE`` changes a field of the stored config (``--configure FILE``: in an exported
+file, tensors kept, the change listed in ``meta["config_changes"]``), e.g. the eight-point's
+re-solves (``BCLNetConfig.irls_steps``):
+
+    python -m weights_tools.export_weights --set irls_steps=10 --set irls_final_threshold=1e-7 \
+        --configure bclfilter/weights/bclnet_outdoor_synth_v2.pt
 """
 
 from __future__ import annotations
@@ -28,15 +35,32 @@ from bclfilter.model import BCLNet, BCLNetConfig
 from bclfilter.weights import load_model, state_digest
 
 
+def parse_config_settings(items: list[str]) -> dict:
+    """``["irls_steps=10", "irls_final_threshold=1e-7"]`` -> ``{"irls_steps": 10, ...}``: each
+    value read as JSON (numbers, lists, quoted strings) or else kept as a plain string."""
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise ValueError(f"--set expects KEY=VALUE, got {item!r}")
+        try:
+            out[key] = json.loads(value)
+        except json.JSONDecodeError:
+            out[key] = value
+    return out
+
+
 def export(checkpoint: Path, out: Path, log: Path | None = None, note: str = "",
-           use_ema: bool = False) -> dict:
+           use_ema: bool = False, config_settings: dict | None = None) -> dict:
     """Write ``out`` from ``checkpoint`` (a ``best.pt`` / ``last.pt`` of weights_tools.train);
-    ``use_ema``: the weight average a ``last.pt`` of a run with ``--ema`` carries.
+    ``use_ema``: the weight average a ``last.pt`` of a run with ``--ema`` carries;
+    ``config_settings``: fields of the stored ``BCLNetConfig`` to change (parameter-free
+    ones such as ``irls_steps``; range-checked).
 
     Returns the metadata written.
     """
     ckpt = torch.load(checkpoint, map_location="cpu", weights_only=True)
-    config = BCLNetConfig.from_dict(ckpt["config"])
+    config = BCLNetConfig.from_dict({**ckpt["config"], **(config_settings or {})})
     model = BCLNet(config)
     state = ckpt["model"]
     if use_ema:
@@ -95,6 +119,34 @@ def add_digest(path: Path, out: Path | None = None) -> str:
     return digest
 
 
+def configure(path: Path, settings: dict, out: Path | None = None) -> dict:
+    """Change fields of the ``BCLNetConfig`` stored in an exported file (written to ``out``,
+    default in place); tensors (and so the digest) and metadata are kept, and the change is
+    recorded in ``meta["config_changes"]``. Only parameter-free fields may change (the
+    eight-point and its re-solves, the verification threshold): a field the state dict's
+    shapes depend on would no longer fit the tensors. Returns the new config dict."""
+    obj = torch.load(path, map_location="cpu", weights_only=True)
+    if not isinstance(obj, dict) or not isinstance(obj.get("model"), dict):
+        raise ValueError(f"{path}: expected an exported weights file {{'model', 'config', "
+                         f"'meta'}}, got {type(obj).__name__}")
+    free = {"eight_point", "irls_steps", "irls_final_threshold", "inlier_threshold"}
+    bad = sorted(set(settings) - free)
+    if bad:
+        raise ValueError(f"only the parameter-free config fields {sorted(free)} can change in "
+                         f"an exported file, got {bad}")
+    stored = dict(obj.get("config") or {})
+    new = BCLNetConfig.from_dict({**BCLNetConfig.from_dict(stored).to_dict(), **settings})
+    meta = dict(obj.get("meta") or {})
+    changes = list(meta.get("config_changes") or [])
+    # [before, after]; before is None where the file did not store the field (older files)
+    changes.append({k: [stored.get(k), new.to_dict()[k]] for k in sorted(settings)})
+    meta["config_changes"] = changes
+    obj["config"], obj["meta"] = new.to_dict(), meta
+    torch.save(obj, out or path)
+    load_model(out or path)          # still loads strictly, digest included
+    return new.to_dict()
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m weights_tools.export_weights",
                                 description=__doc__.splitlines()[0])
@@ -107,13 +159,28 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--note", default="")
     p.add_argument("--ema", action="store_true",
                    help="export the weight average of a last.pt trained with --ema")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="change a field of the stored BCLNetConfig (repeatable), e.g. "
+                        "irls_steps=10; with --configure FILE, in an exported file")
+    p.add_argument("--configure", type=Path, metavar="FILE",
+                   help="apply the --set changes to an exported FILE in place (no checkpoint)")
     args = p.parse_args(argv)
+    try:
+        settings = parse_config_settings(args.set)
+    except ValueError as exc:
+        p.error(str(exc))
+    if args.configure is not None:
+        if not settings:
+            p.error("--configure FILE needs at least one --set KEY=VALUE")
+        print(json.dumps(configure(args.configure, settings), indent=2))
+        return 0
     if args.add_digest is not None:
         print(f"{args.add_digest}: sha256 {add_digest(args.add_digest)}")
         return 0
     if args.checkpoint is None:
         p.error("give a checkpoint to export, or --add-digest FILE")
-    meta = export(args.checkpoint, args.out, args.log, args.note, use_ema=args.ema)
+    meta = export(args.checkpoint, args.out, args.log, args.note, use_ema=args.ema,
+                  config_settings=settings)
     print(json.dumps(meta, indent=2))
     return 0
 

@@ -7,7 +7,8 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from ..geometry import symmetric_epipolar_distance, weighted_eight_point
+from ..geometry import (reweighted_eight_point, symmetric_epipolar_distance,
+                        weighted_eight_point)
 from .config import BCLNetConfig
 from .precision import autocast, check_precision, float32_region, resolve_precision
 from .pruning_module import PruningModule
@@ -27,15 +28,22 @@ class BCLNetOutput:
         kept: ``[idx0 (B, N1), idx1 (B, N2)]`` int64 indices INTO THE INPUT of the points kept
             by pruning module 0 and 1 (highest w1, resp. w1', first), so labels can be
             gathered outside the model: ``labels[:, idx0]`` pairs with w0'/w1'.
-        E_hat: ``(B, 3, 3)`` essential matrix of the weighted eight-point, unit Frobenius norm
-            (sign arbitrary), convention ``x2^T E x1 = 0``.
+        E_hat: ``(B, 3, 3)`` essential matrix of the weighted eight-point (after the
+            ``config.irls_steps`` re-solves, if any), unit Frobenius norm (sign arbitrary),
+            convention ``x2^T E x1 = 0``.
         residuals: ``(B, N)`` symmetric epipolar distance of every input under ``E_hat``
             (normalised coordinates): the full-size verification.
         scores: ``(B, N)`` inlier score in [0, 1], the per-correspondence weight omega of the
             final verification: ``scores = th / (th + residuals)`` with ``th`` the inlier
             threshold (1e-4). It is 1 on the epipolar curve, exactly 0.5 at the threshold, and
             ``scores > 0.5`` is the same decision as ``residuals < th``.
-        eight_point_weights: ``(B, N2)`` normalised weights the eight-point used on ``kept[1]``.
+        eight_point_weights: ``(B, N2)`` the network's normalised eight-point weights on
+            ``kept[1]`` (the first solve's; re-solves multiply them by verification scores).
+        guide_scores: ``(B, N)`` the verification scores under the first (single) solve, the
+            paper's ``E_hat``; the same tensor as ``scores`` when ``config.irls_steps`` is 0.
+            The guided estimators of the default path rank the matches by them: a ranking by
+            the re-solved E is narrower, and measured worse for them on the generated suites
+            (README, "Weights v2").
     """
 
     logits: list[torch.Tensor]
@@ -44,6 +52,11 @@ class BCLNetOutput:
     residuals: torch.Tensor
     scores: torch.Tensor
     eight_point_weights: torch.Tensor
+    guide_scores: torch.Tensor | None = None
+
+    def __post_init__(self) -> None:
+        if self.guide_scores is None:
+            self.guide_scores = self.scores
 
     @property
     def inliers(self) -> torch.Tensor:
@@ -53,10 +66,12 @@ class BCLNetOutput:
 
 def eight_point_and_verify(x: torch.Tensor, x_kept: torch.Tensor, weights: torch.Tensor,
                            config: BCLNetConfig
-                           ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+                           ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """The network's last step: the weighted eight-point on the kept points (conditioned as
-    ``config.eight_point`` says) and the full-size verification of every input. Shared with the
-    exported models (``bclfilter.export``), which run it outside the exported graph.
+    ``config.eight_point`` says, re-solved ``config.irls_steps`` times as
+    ``geometry.reweighted_eight_point`` does) and the full-size verification of every input.
+    Shared with the exported models (``bclfilter.export``), which run it outside the exported
+    graph.
 
     Args:
         x: ``(B, N, 4)`` all correspondences (normalised coordinates).
@@ -64,13 +79,21 @@ def eight_point_and_verify(x: torch.Tensor, x_kept: torch.Tensor, weights: torch
         weights: ``(B, N2)`` their eight-point weights.
     Returns:
         ``E_hat (B, 3, 3)``, ``residuals (B, N)`` (symmetric epipolar distance),
-        ``scores (B, N)`` (``th / (th + residual)``, ``th = config.inlier_threshold``).
+        ``scores (B, N)`` (``th / (th + residual)``, ``th = config.inlier_threshold``),
+        ``guide_scores (B, N)`` (the same under the first solve; ``scores`` itself when there
+        are no re-solves).
     """
-    e_hat = weighted_eight_point(x_kept, weights,
-                                 conditioned=config.eight_point == "conditioned")
-    residuals = symmetric_epipolar_distance(x, e_hat)
+    conditioned = config.eight_point == "conditioned"
     th = config.inlier_threshold
-    return e_hat, residuals, th / (th + residuals)
+    e_first = weighted_eight_point(x_kept, weights, conditioned=conditioned)
+    residuals = symmetric_epipolar_distance(x, e_first)
+    scores = th / (th + residuals)
+    if not config.irls_thresholds:
+        return e_first, residuals, scores, scores
+    e_hat = reweighted_eight_point(x_kept, weights, config.irls_thresholds,
+                                   conditioned=conditioned, start=e_first)
+    residuals_hat = symmetric_epipolar_distance(x, e_hat)
+    return e_hat, residuals_hat, th / (th + residuals_hat), scores
 
 
 class BCLNet(nn.Module):
@@ -169,8 +192,9 @@ class BCLNet(nn.Module):
         with float32_region(x.device):
             w = torch.exp(weight_logit) * torch.sigmoid(mask_logit)
             w = w / (w.sum(dim=-1, keepdim=True) + 1e-5)
-            e_hat, residuals, scores = eight_point_and_verify(x, x2, w, self.config)
+            e_hat, residuals, scores, guide = eight_point_and_verify(x, x2, w, self.config)
         return BCLNetOutput(
             logits=[w0, w1, w0b, w1b, mask_logit],
             kept=[idx0, torch.gather(idx0, 1, idx1_local)],
-            E_hat=e_hat, residuals=residuals, scores=scores, eight_point_weights=w)
+            E_hat=e_hat, residuals=residuals, scores=scores, eight_point_weights=w,
+            guide_scores=guide)

@@ -17,6 +17,9 @@ LIMITS = {"channels": 1024, "clusters": 4096, "knn": 128, "groups": 128, "heads"
 
 EIGHT_POINTS = ("official", "conditioned")
 
+#: Most re-solves ``BCLNetConfig.irls_steps`` may ask for.
+IRLS_MAX = 100
+
 
 def _check_ranges(cfg) -> None:
     """Types and ranges of every field (ValueError / TypeError naming the field)."""
@@ -49,6 +52,17 @@ def _check_ranges(cfg) -> None:
                             f"{type(v).__name__} {v!r}")
         if v <= 0:
             raise ValueError(f"BCLNetConfig.{name} must be positive, got {v!r}")
+    v = cfg.irls_steps
+    if isinstance(v, bool) or not isinstance(v, numbers.Integral) or not 0 <= v <= IRLS_MAX:
+        raise ValueError(f"BCLNetConfig.irls_steps must be a whole number in [0, {IRLS_MAX}], "
+                         f"got {type(v).__name__} {v!r}")
+    v = cfg.irls_final_threshold
+    if isinstance(v, bool) or not isinstance(v, numbers.Real) or not math.isfinite(v):
+        raise TypeError(f"BCLNetConfig.irls_final_threshold must be a finite real number, got "
+                        f"{type(v).__name__} {v!r}")
+    if not 0 < v <= cfg.inlier_threshold:
+        raise ValueError(f"BCLNetConfig.irls_final_threshold must lie in (0, inlier_threshold = "
+                         f"{cfg.inlier_threshold!r}], got {v!r}")
 
 
 @dataclass(frozen=True)
@@ -71,6 +85,13 @@ class BCLNetConfig:
             coordinates; official checkpoints) or ``"conditioned"`` (the same with Hartley's
             weighted normalisation per image first: ``geometry.weighted_eight_point(...,
             conditioned=True)``). It has no parameters, so either loads any state dict.
+        irls_steps: re-solves of that eight-point after the first, each with the network's
+            weights times the verification score under the previous estimate
+            (``geometry.reweighted_eight_point``); 0 (the paper, official checkpoints) solves
+            once. No parameters either.
+        irls_final_threshold: the last re-solve's threshold; the thresholds fall geometrically
+            from ``inlier_threshold`` to it over the ``irls_steps`` re-solves
+            (:attr:`irls_thresholds`). Must lie in ``(0, inlier_threshold]``.
     """
 
     channels: int = 128
@@ -82,6 +103,8 @@ class BCLNetConfig:
     reduction: int = 4
     inlier_threshold: float = 1e-4
     eight_point: str = "official"
+    irls_steps: int = 0
+    irls_final_threshold: float = 1e-7
 
     def __post_init__(self) -> None:
         _check_ranges(self)
@@ -130,6 +153,18 @@ class BCLNetConfig:
         """Plain-dict form (tuples as lists), for checkpoints and model cards."""
         return {k: list(v) if isinstance(v, tuple) else v
                 for k, v in dataclasses.asdict(self).items()}
+
+    @property
+    def irls_thresholds(self) -> tuple[float, ...]:
+        """The thresholds of the ``irls_steps`` re-solves: geometric from ``inlier_threshold``
+        down to ``irls_final_threshold`` (one step: the final one; none: empty)."""
+        k = int(self.irls_steps)
+        if k == 0:
+            return ()
+        if k == 1:
+            return (float(self.irls_final_threshold),)
+        a, b = math.log(self.inlier_threshold), math.log(self.irls_final_threshold)
+        return tuple(math.exp(a + (b - a) * i / (k - 1)) for i in range(k))
 
     @property
     def min_correspondences(self) -> int:

@@ -100,3 +100,40 @@ def test_train_mode_is_differentiable():
     assert grads["pruning_0.stem.conv.weight"].abs().sum() > 0
     # Shortcuts of identity ResNet blocks are kept only for checkpoint compatibility.
     assert grads["pruning_0.encoder.0.shortcut.weight"] is None
+
+
+def test_irls_steps_re_solve_the_networks_eight_point():
+    """With ``irls_steps`` the forward's E_hat is the reweighted eight-point on the kept points
+    with the network's weights, and the verification follows it; the logits do not change."""
+    from bclfilter.geometry import reweighted_eight_point, symmetric_epipolar_distance
+
+    torch.manual_seed(0)
+    plain = BCLNet(BCLNetConfig(eight_point="conditioned")).eval()
+    cfg = BCLNetConfig(eight_point="conditioned", irls_steps=3, irls_final_threshold=1e-6)
+    irls = BCLNet(cfg).eval()
+    irls.load_state_dict(plain.state_dict())
+    x = _x(2, 200, seed=4)
+    with torch.no_grad():
+        a, b = plain(x), irls(x)
+    for la, lb in zip(a.logits, b.logits):
+        assert torch.equal(la, lb)
+    xk = torch.gather(x, 1, b.kept[1].unsqueeze(-1).expand(-1, -1, 4))
+    E = reweighted_eight_point(xk, b.eight_point_weights, cfg.irls_thresholds, conditioned=True)
+    assert torch.allclose(b.E_hat, E, atol=1e-6)
+    assert not torch.allclose(a.E_hat.abs(), b.E_hat.abs(), atol=1e-3)
+    assert torch.allclose(b.residuals, symmetric_epipolar_distance(x, b.E_hat), rtol=1e-5)
+
+
+def test_guide_scores_are_the_first_solves_verification():
+    """Without re-solves ``guide_scores`` is ``scores``; with them it stays the verification
+    under the single (paper's) solve, which the default path's estimators rank by."""
+    torch.manual_seed(0)
+    plain = BCLNet(BCLNetConfig(eight_point="conditioned")).eval()
+    irls = BCLNet(BCLNetConfig(eight_point="conditioned", irls_steps=4)).eval()
+    irls.load_state_dict(plain.state_dict())
+    x = _x(1, 300, seed=6)
+    with torch.no_grad():
+        a, b = plain(x), irls(x)
+    assert a.guide_scores is a.scores
+    assert torch.equal(b.guide_scores, a.scores)
+    assert not torch.allclose(b.scores, a.scores, atol=1e-3)

@@ -44,3 +44,24 @@ def test_eight_point_choice_is_checked_and_round_trips():
     cfg = BCLNetConfig(eight_point="conditioned")
     assert BCLNetConfig.from_dict(cfg.to_dict()) == cfg
     assert BCLNetConfig().eight_point == "official"   # official checkpoints keep theirs
+
+
+def test_irls_steps_default_to_the_paper_and_fall_geometrically():
+    assert BCLNetConfig().irls_steps == 0 and BCLNetConfig().irls_thresholds == ()
+    cfg = BCLNetConfig(irls_steps=4, irls_final_threshold=1e-7)
+    ths = cfg.irls_thresholds
+    assert len(ths) == 4 and ths[0] == pytest.approx(1e-4) and ths[-1] == pytest.approx(1e-7)
+    assert ths[1] / ths[0] == pytest.approx(ths[3] / ths[2]) == pytest.approx(0.1)
+    assert BCLNetConfig(irls_steps=1).irls_thresholds == (1e-7,)
+    assert BCLNetConfig.from_dict(cfg.to_dict()) == cfg
+
+
+@pytest.mark.parametrize("kw,match", [({"irls_steps": -1}, "irls_steps"),
+                                      ({"irls_steps": True}, "irls_steps"),
+                                      ({"irls_steps": 2.5}, "irls_steps"),
+                                      ({"irls_steps": 101}, "irls_steps"),
+                                      ({"irls_final_threshold": 0.0}, "irls_final_threshold"),
+                                      ({"irls_final_threshold": 1e-3}, "inlier_threshold")])
+def test_irls_fields_are_checked(kw, match):
+    with pytest.raises((ValueError, TypeError), match=match):
+        BCLNetConfig(**kw)
