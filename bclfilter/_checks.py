@@ -124,8 +124,9 @@ def degeneracy(x1n: np.ndarray, x2n: np.ndarray, inliers: np.ndarray,
 
     Looks at the inliers (all points when fewer than 5): spread below a tenth of the
     threshold (all points one location) or off-line spread below it (collinear) in either
-    image; or every inlier also explained by a ROTATION homography (the same view twice,
-    pure rotation: the translation, hence E, is undetermined). Coplanar scenes with
+    image; or the inliers explained by a ROTATION homography (the same view twice, pure
+    rotation: the translation, hence E, is undetermined): 80 % of them, or all but fewer than
+    5. Coplanar scenes with
     translation are not flagged (E is determined up to OpenCV's usual two-fold ambiguity).
 
     Also degenerate: fewer than 5 inliers under the returned E (a five-point minimum).
@@ -157,9 +158,15 @@ def degeneracy(x1n: np.ndarray, x2n: np.ndarray, inliers: np.ndarray,
             det = np.linalg.det(H)
             rotation = abs(det) > 1e-12 and np.linalg.norm(
                 (H / np.cbrt(det)).T @ (H / np.cbrt(det)) - np.eye(3)) < 0.05
-            if rotation and fit.mean() >= 0.8:
+            # the translation rests on the support points OFF the rotation: fewer than five
+            # (a five-point minimum) do not determine it, however few the rotation explains
+            # (the same image twice with half outliers: 8 on it, 3 chance points off it)
+            off = int(len(a) - np.count_nonzero(fit))
+            if rotation and (fit.mean() >= 0.8 or off < 5):
                 return ("zero parallax: the inliers fit a pure rotation (the same view twice or "
-                        "a camera turning in place), so the translation and E are undetermined")
+                        "a camera turning in place), so the translation and E are undetermined"
+                        + ("" if fit.mean() >= 0.8 else
+                           f" ({off} of {len(a)} support points off it, fewer than 5)"))
     if inliers.sum() < 5:
         return f"only {int(inliers.sum())} inliers support E (fewer than 5)"
     return None

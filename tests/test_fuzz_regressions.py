@@ -391,6 +391,19 @@ def test_item_degenerate_data_warns_and_says_so_in_info(model, case):
         assert_essential(E)
 
 
+def test_item_same_image_with_half_outliers_is_degenerate(model):
+    """Found by the long fuzz profile (seed 32, N 32, half outliers, RANSAC): 8 identical
+    points and 3 chance outliers supported E; the rotation explained 8 of 11 (< 80 %), so it
+    went unflagged. Fewer than 5 support points off the rotation now flag it."""
+    import test_fuzz as tf
+
+    p1, p2, _, _ = tf.make_scene(32, 32, 0.5, "same")
+    with pytest.warns(BCLFilterWarning, match="zero parallax"):
+        E, mask, info = bclfilter.find_essential_bcl(p1, p2, tf.K0, model=model,
+                                                     refine="ransac", return_info=True)
+    assert E is None or "fewer than 5" in info["degenerate"], info
+
+
 def test_item_a_good_scene_is_not_called_degenerate(model):
     for planar in (False, True):
         p1, p2, *_ = scene(seed=3, planar=planar)
