@@ -126,7 +126,7 @@ def degeneracy(x1n: np.ndarray, x2n: np.ndarray, inliers: np.ndarray,
     threshold (all points one location) or off-line spread below it (collinear) in either
     image; or the inliers explained by a ROTATION homography (the same view twice, pure
     rotation: the translation, hence E, is undetermined): 80 % of them, or all but fewer than
-    5. Coplanar scenes with
+    5 (all points instead of the inliers where fewer than 8 support E). Coplanar scenes with
     translation are not flagged (E is determined up to OpenCV's usual two-fold ambiguity).
 
     Also degenerate: fewer than 5 inliers under the returned E (a five-point minimum).
@@ -146,6 +146,11 @@ def degeneracy(x1n: np.ndarray, x2n: np.ndarray, inliers: np.ndarray,
             return f"all {len(x)} {name} of the support are (nearly) one location"
         if rms[1] <= tol:
             return f"the {len(x)} {name} of the support are collinear"
+    if len(a) < 8:
+        # too few supporting points to fit a homography to: ask whether a rotation explains
+        # the data instead (found by the long fuzz profile: a pure rotation, 44 noiseless
+        # points, and an E re-solved onto 6 of them went unflagged)
+        a, b = x1n, x2n
     if len(a) >= 8:
         # in threshold units; USAC's sampler has a fixed seed, so this check is deterministic
         try:

@@ -201,6 +201,13 @@ def essential_projection(E: np.ndarray) -> np.ndarray:
     return (U @ np.diag([1.0, 1.0, 0.0]) @ Vt) / np.sqrt(2.0)
 
 
+def _squared(threshold: float) -> float:
+    """``threshold ** 2`` as a float, ``inf`` where it overflows (a threshold of 1e300 px is
+    accepted as OpenCV accepts it: every point is an inlier); ``**`` would raise there."""
+    t = float(threshold)
+    return t * t
+
+
 def verify(E: np.ndarray, x1n: np.ndarray, x2n: np.ndarray, threshold: float) -> np.ndarray:
     """OpenCV's inlier test for an essential matrix, over all points.
 
@@ -209,7 +216,7 @@ def verify(E: np.ndarray, x1n: np.ndarray, x2n: np.ndarray, threshold: float) ->
     Returns:
         ``(N,)`` bool: squared Sampson distance ``<= threshold ** 2``.
     """
-    return _sampson_np(E, x1n, x2n) <= float(threshold) ** 2
+    return _sampson_np(E, x1n, x2n) <= _squared(threshold)
 
 
 class PixelFrameBackend(OpenCVBackend):
@@ -257,7 +264,7 @@ def msac_score(E: np.ndarray | None, x1n: np.ndarray, x2n: np.ndarray, threshold
     if E is None or not np.all(np.isfinite(E)):
         return float("inf")
     d = _sampson_np(E, x1n, x2n)
-    return float(np.minimum(d, float(threshold) ** 2).sum())
+    return float(np.minimum(d, _squared(threshold)).sum())
 
 
 def _sampson_np(E, x1n, x2n) -> np.ndarray:

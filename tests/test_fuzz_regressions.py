@@ -404,6 +404,26 @@ def test_item_same_image_with_half_outliers_is_degenerate(model):
     assert E is None or "fewer than 5" in info["degenerate"], info
 
 
+def test_item_pure_rotation_with_a_small_support_is_degenerate(model):
+    """Found by the long fuzz profile with v2's re-solves (seed 1, N 44, pure rotation, no
+    outliers, network only, one thread): the re-solved E kept 6 inliers, too few for the
+    rotation test on the support; the test now runs on all points then."""
+    import test_fuzz as tf
+
+    p1, p2, _, _ = tf.make_scene(1, 44, 0.0, "rotation")
+    from bclfilter._checks import degeneracy
+
+    x1n = (p1 - tf.K0[:2, 2]) / tf.K0[0, 0]
+    x2n = (p2 - tf.K0[:2, 2]) / tf.K0[0, 0]
+    six = np.zeros(44, bool)
+    six[:6] = True
+    assert "zero parallax" in degeneracy(x1n, x2n, six, 1.0 / tf.K0[0, 0])
+    with pytest.warns(BCLFilterWarning, match="degenerate|no essential matrix"):
+        E, mask, info = bclfilter.find_essential_bcl(p1, p2, tf.K0, model=model, refine=None,
+                                                     return_info=True)
+    assert E is None or info["degenerate"] or info["fallback"], info
+
+
 def test_item_a_good_scene_is_not_called_degenerate(model):
     for planar in (False, True):
         p1, p2, *_ = scene(seed=3, planar=planar)
