@@ -302,3 +302,15 @@ def test_narrow_guided_runs_try_each_subset_size_once():
     wrong = _Model(essential_projection(np.random.default_rng(0).normal(size=(3, 3))))
     _narrow_guided(Recorder(), wrong, x1, x2, th, np.linspace(1, 0, 300), 0.999, 1000)
     assert sizes == [NARROW_MIN]  # 300 // 8 and 300 // 16 are both below the floor
+
+
+def test_a_huge_threshold_is_every_point_not_an_overflow():
+    """``threshold ** 2`` of 1e300 overflows a Python float; OpenCV takes such a threshold,
+    so every point is an inlier and the MSAC score is the plain sum of distances."""
+    from bclfilter.pipeline import msac_score, verify
+
+    rng = np.random.default_rng(0)
+    x1, x2 = rng.uniform(-1, 1, (20, 2)), rng.uniform(-1, 1, (20, 2))
+    E = np.array([[0.0, -1, 0], [1, 0, 0], [0, 0, 0]])
+    assert verify(E, x1, x2, 1e300).all()
+    assert np.isfinite(msac_score(E, x1, x2, 1e300))
