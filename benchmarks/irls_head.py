@@ -12,6 +12,10 @@ keeps the network's weights and re-solves its eight-point (``BCLNetConfig.irls_s
 * ``anneal:TH0:TH1:K``: K re-solves, thresholds geometric from TH0 to TH1 (what
   ``BCLNetConfig(irls_steps=K, irls_final_threshold=TH1)`` does with ``inlier_threshold`` TH0).
 
+``--keep-ratios`` repeats every table with the same weights at other pruning ratios
+(``BCLNetConfig.ratio``, both modules; trained at 0.5): with ratio-tested matches the kept N/4
+(about 90 points) is what limits the eight-point (docs/failure_analysis.md, "Follow-up 2").
+
 Every row is scored with the paper's network-only pose (``evaluation.network_only_pose``:
 cheirality on the 10 % of matches with the smallest residual under the final E), on Strecha
 gaps 2-4 (SIFT 2000, 1024 px, plain NN and ratio 0.8; ``strecha_estimation.make_pairs``) and
@@ -85,9 +89,6 @@ def table(per_pair: list[dict[str, float]], title: str) -> str:
 
 
 def main(argv=None) -> None:
-    import strecha_estimation as se
-
-    from bclfilter.suites import load_suite
     from bclfilter.weights import load_model
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -96,6 +97,8 @@ def main(argv=None) -> None:
     ap.add_argument("--limit", type=int, default=100, help="pairs of each generated suite")
     ap.add_argument("--suites", default="strecha-nn,strecha-ratio,rendered-v1,synthetic-v1")
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--keep-ratios", default="", help="e.g. 0.5,0.6,0.7,0.8 (default: the "
+                    "weights' own)")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     variants = args.variants.split(",")
@@ -103,21 +106,44 @@ def main(argv=None) -> None:
         thresholds(v)                                   # a bad name fails before any work
     model = load_model(args.weights, precision="fp32")
     os.environ["BCLFILTER_WEIGHTS"] = args.weights
-    for suite in args.suites.split(","):
-        t0 = time.time()
-        if suite.startswith("strecha-"):
-            rows = []
-            for p in se.make_pairs((2, 3, 4), suite.split("-", 1)[1]):
-                x1, x2, _ = se.pts(p)
-                x = np.c_[se._normalise(x1, p["K1"]), se._normalise(x2, p["K2"])]
-                rows.append(pair_errors(model, x, p["R"], p["t"], variants))
-            title = f"Strecha 1024 px gaps 2-4, {suite.split('-', 1)[1]}"
-        else:
-            rows = [pair_errors(model, p.xs.astype(np.float64), p.R, p.t, variants)
-                    for p in load_suite(suite, limit=args.limit)]
-            title = f"{suite} (first {args.limit})"
-        print(table(rows, f"{title}, weights {args.weights} ({time.time() - t0:.0f} s)"))
-        print(flush=True)
+    ratios = [float(r) for r in args.keep_ratios.split(",") if r] or [model.config.ratio]
+    for suite, ratio in [(s, r) for s in args.suites.split(",") for r in ratios]:
+        run_suite(model_at_ratio(model, ratio), suite, variants, args.limit,
+                  f"weights {args.weights}, keep ratio {ratio:g}")
+
+
+def model_at_ratio(model, ratio: float):
+    """The same weights at pruning ratio ``ratio`` (eval mode)."""
+    import dataclasses
+
+    if ratio == model.config.ratio:
+        return model
+    m = type(model)(dataclasses.replace(model.config, ratio=ratio))
+    m.load_state_dict(model.state_dict())
+    return m.eval()
+
+
+def run_suite(model, suite: str, variants, limit: int, label: str) -> None:
+    """Print the table of one suite (``strecha-nn``, ``strecha-ratio`` or a bench suite)."""
+    import strecha_estimation as se
+
+    from bclfilter.suites import load_suite
+
+    t0 = time.time()
+    if suite.startswith("strecha-"):
+        match = suite.split("-", 1)[1]
+        rows = []
+        for p in se.make_pairs((2, 3, 4), match):
+            x1, x2, _ = se.pts(p)
+            x = np.c_[se._normalise(x1, p["K1"]), se._normalise(x2, p["K2"])]
+            rows.append(pair_errors(model, x, p["R"], p["t"], variants))
+        title = f"Strecha 1024 px gaps 2-4, {match}"
+    else:
+        rows = [pair_errors(model, p.xs.astype(np.float64), p.R, p.t, variants)
+                for p in load_suite(suite, limit=limit)]
+        title = f"{suite} (first {limit})"
+    print(table(rows, f"{title}, {label} ({time.time() - t0:.0f} s)"))
+    print(flush=True)
 
 
 if __name__ == "__main__":
