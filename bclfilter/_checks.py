@@ -171,7 +171,7 @@ def degeneracy(x1n: np.ndarray, x2n: np.ndarray, inliers: np.ndarray,
                 return ("zero parallax: the inliers fit a pure rotation (the same view twice or "
                         "a camera turning in place), so the translation and E are undetermined"
                         + ("" if fit.mean() >= 0.8 else
-                           f" ({off} of {len(a)} support points off it, fewer than 5)"))
+                           f" ({off} of the {len(a)} points tested lie off it, fewer than 5)"))
     if inliers.sum() < 5:
         return f"only {int(inliers.sum())} inliers support E (fewer than 5)"
     return None

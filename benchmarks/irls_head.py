@@ -12,6 +12,10 @@ keeps the network's weights and re-solves its eight-point (``BCLNetConfig.irls_s
 * ``anneal:TH0:TH1:K``: K re-solves, thresholds geometric from TH0 to TH1 (what
   ``BCLNetConfig(irls_steps=K, irls_final_threshold=TH1)`` does with ``inlier_threshold`` TH0).
 
+Suites (``--suites``): ``strecha-nn``, ``strecha-ratio``, a bench suite name, or a bench suite
+with stored Lowe ratios plus ``-ratio`` (``rendered-v1-ratio``: its pairs with the ratio test
+at 0.8, generated data standing in for ratio-tested photos).
+
 ``--keep-ratios`` repeats every table with the same weights at other pruning ratios
 (``BCLNetConfig.ratio``, both modules; trained at 0.5): with ratio-tested matches the kept N/4
 (about 90 points) is what limits the eight-point (docs/failure_analysis.md, "Follow-up 2").
@@ -138,6 +142,17 @@ def run_suite(model, suite: str, variants, limit: int, label: str) -> None:
             x = np.c_[se._normalise(x1, p["K1"]), se._normalise(x2, p["K2"])]
             rows.append(pair_errors(model, x, p["R"], p["t"], variants))
         title = f"Strecha 1024 px gaps 2-4, {match}"
+    elif suite.endswith("-ratio"):
+        # a generated suite's pairs with Lowe's ratio test (0.8) on their stored ratios: the
+        # small-N, high-inlier matches of ratio-tested photos, without using Strecha
+        rows = []
+        for p in load_suite(suite[:-len("-ratio")], limit=limit):
+            keep = np.asarray(p.ratios) < 0.8
+            if keep.sum() >= model.config.min_correspondences:
+                rows.append(pair_errors(model, p.xs[keep].astype(np.float64), p.R, p.t,
+                                        variants))
+        title = f"{suite} (first {limit}, those with >= {model.config.min_correspondences} " \
+                f"matches left)"
     else:
         rows = [pair_errors(model, p.xs.astype(np.float64), p.R, p.t, variants)
                 for p in load_suite(suite, limit=limit)]
