@@ -117,12 +117,11 @@ def main(argv=None) -> None:
 
 
 def model_at_ratio(model, ratio: float):
-    """The same weights at pruning ratio ``ratio`` (eval mode)."""
+    """The same weights at pruning ratio ``ratio``, eval mode, without the config's own
+    re-solves (each variant sets its own, so the forward need not run them)."""
     import dataclasses
 
-    if ratio == model.config.ratio:
-        return model
-    m = type(model)(dataclasses.replace(model.config, ratio=ratio))
+    m = type(model)(dataclasses.replace(model.config, ratio=ratio, irls_steps=0))
     m.load_state_dict(model.state_dict())
     return m.eval()
 

@@ -102,15 +102,22 @@ def export(checkpoint: Path, out: Path, log: Path | None = None, note: str = "",
     return meta
 
 
-def add_digest(path: Path, out: Path | None = None) -> str:
-    """Store ``state_digest`` of the file's state dict in its ``meta["sha256"]`` (written to
-    ``out``, default in place); tensors, config and the other metadata are kept as they are.
-    Returns the digest."""
+def _load_exported(path: Path) -> dict:
+    """The ``{"model", "config", "meta"}`` dict of an exported file, or ValueError saying what
+    the file holds instead."""
     obj = torch.load(path, map_location="cpu", weights_only=True)
     if not isinstance(obj, dict) or not isinstance(obj.get("model"), dict):
         raise ValueError(f"{path}: expected an exported weights file {{'model', 'config', "
                          f"'meta'}}, got {type(obj).__name__} with keys "
                          f"{sorted(obj) if isinstance(obj, dict) else '-'}")
+    return obj
+
+
+def add_digest(path: Path, out: Path | None = None) -> str:
+    """Store ``state_digest`` of the file's state dict in its ``meta["sha256"]`` (written to
+    ``out``, default in place); tensors, config and the other metadata are kept as they are.
+    Returns the digest."""
+    obj = _load_exported(path)
     digest = state_digest(obj["model"])
     meta = dict(obj.get("meta") or {})
     meta["sha256"] = digest
@@ -125,10 +132,7 @@ def configure(path: Path, settings: dict, out: Path | None = None) -> dict:
     recorded in ``meta["config_changes"]``. Only parameter-free fields may change (the
     eight-point and its re-solves, the verification threshold): a field the state dict's
     shapes depend on would no longer fit the tensors. Returns the new config dict."""
-    obj = torch.load(path, map_location="cpu", weights_only=True)
-    if not isinstance(obj, dict) or not isinstance(obj.get("model"), dict):
-        raise ValueError(f"{path}: expected an exported weights file {{'model', 'config', "
-                         f"'meta'}}, got {type(obj).__name__}")
+    obj = _load_exported(path)
     free = {"eight_point", "irls_steps", "irls_final_threshold", "inlier_threshold"}
     bad = sorted(set(settings) - free)
     if bad:

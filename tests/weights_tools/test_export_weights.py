@@ -53,6 +53,10 @@ def test_configure_refuses_shape_fields_and_bad_values(exported):
     with pytest.raises(ValueError, match="irls_steps"):
         configure(path, {"irls_steps": -2})
     assert torch.load(path, weights_only=True)["config"]["irls_steps"] == 0   # untouched
+    plain = path.with_name("state_dict.pt")
+    torch.save(torch.load(path, weights_only=True)["model"], plain)   # not an exported file
+    with pytest.raises(ValueError, match="expected an exported weights file"):
+        configure(plain, {"irls_steps": 1})
 
 
 def test_cli_configure_needs_a_setting(exported, capsys):
