@@ -51,6 +51,7 @@ from bclfilter.loss import BCLNetLoss
 from bclfilter.model import BCLNet, BCLNetConfig, from_official
 from bclfilter.model.compiled import compile_model, compile_supported
 from bclfilter.model.precision import PRECISIONS, autocast, resolve_precision
+from weights_tools.checkpoint_parts import load_checkpoint
 
 VAL_SEED = 900_001  # training draws from --seed; validation pairs from this disjoint seed
 COMPILE_MIN_ITERS = 1000  # --compile defaults to on from this run length (amortises compiling)
@@ -180,12 +181,23 @@ def shared_n(seed: int, step: int, n_range: tuple[int, int]) -> int:
 
 
 # ----------------------------------------------------------------------------- schedule
-def lr_lambda(total: int, warmup: int, final_frac: float) -> Callable[[int], float]:
-    def f(step: int) -> float:
-        if step < warmup:
-            return (step + 1) / warmup
+def lr_lambda(total: int, warmup: int, final_frac: float,
+              start: int = 0) -> Callable[[int], float]:
+    """The lr factor at a step: linear warm-up, then cosine to ``final_frac`` at ``total``.
+
+    ``start`` > 0 (a run that begins at that step from given weights, ``--init-step``): the
+    cosine keeps its place (the factor at ``start`` is the plan's), and a fresh linear warm-up
+    of ``warmup`` steps from ``start`` multiplies it (Adam's moments begin at zero there)."""
+    def cosine(step: int) -> float:
         p = min(1.0, (step - warmup) / max(1, total - warmup))
         return final_frac + (1 - final_frac) * 0.5 * (1 + math.cos(math.pi * p))
+
+    def f(step: int) -> float:
+        if start > 0:
+            return cosine(max(step, warmup)) * min(1.0, (step - start + 1) / max(1, warmup))
+        if step < warmup:
+            return (step + 1) / warmup
+        return cosine(step)
     return f
 
 
@@ -255,8 +267,14 @@ def build_parser() -> argparse.ArgumentParser:
                                 description="Train BCLNet (paper loss) on generated or "
                                             "OANet-layout data.")
     p.add_argument("--out", type=Path, default=Path("runs/bclnet"))
-    p.add_argument("--resume", type=Path, help="continue from a last.pt of this script")
+    p.add_argument("--resume", type=Path,
+                   help="continue from a last.pt of this script, or from its committed parts "
+                        "(a *.parts.json of weights_tools.checkpoint_parts)")
     p.add_argument("--init", help="start from these weights (ours or the official layout)")
+    p.add_argument("--init-step", type=int, default=0, metavar="S",
+                   help="with --init: the weights are step S of this run's plan (e.g. a "
+                        "shipped EMA whose last.pt is gone): steps, pairs seen and the lr "
+                        "schedule continue from S, Adam starts fresh with a --warmup ramp")
     p.add_argument("--iters", type=int, default=20_000, help="total iterations of the run")
     p.add_argument("--batch", type=int, default=8)
     p.add_argument("--n", type=int, default=1000, help="correspondences per pair")
@@ -421,7 +439,7 @@ def train(args: argparse.Namespace, group: ProcessGroup | None = None) -> dict:
         torch.set_num_threads(args.threads)
     device = torch.device(args.device)
     args.out.mkdir(parents=True, exist_ok=True)
-    ckpt = torch.load(args.resume, map_location="cpu", weights_only=True) if args.resume else None
+    ckpt = load_checkpoint(args.resume) if args.resume else None   # a file or committed parts
     config = BCLNetConfig.from_dict(ckpt["config"]) if ckpt else \
         BCLNetConfig(clusters=args.clusters, eight_point=args.eight_point)
     torch.manual_seed(args.seed)  # the initial weights follow --seed (a resume restores its state)
@@ -429,11 +447,22 @@ def train(args: argparse.Namespace, group: ProcessGroup | None = None) -> dict:
     if args.init and not ckpt:
         load_init_weights(model, args.init)
     optim = torch.optim.Adam(model.parameters(), lr=args.lr)
+    start = getattr(args, "init_step", 0) or 0   # checkpoints before the flag: 0
+    if start and not (args.init or ckpt):
+        raise ValueError(f"--init-step {start} needs --init (the weights of step {start})")
+    if not 0 <= start < args.iters:
+        raise ValueError(f"--init-step must be in [0, --iters {args.iters}), got {start}")
     sched = torch.optim.lr_scheduler.LambdaLR(optim, lr_lambda(args.iters, args.warmup,
-                                                               args.lr_final))
+                                                               args.lr_final, start))
     # process 0 draws from --seed as a single process does; process r > 0 from (seed, r)
     rng = np.random.default_rng(args.seed if group.main else [args.seed, group.rank])
     step, best = 0, {"mAP5": -1.0, "f1": -1.0}
+    if start and not ckpt:   # the schedule's position at step S (LambdaLR counts its steps)
+        step = start
+        sched.last_epoch = start
+        for g, lam in zip(optim.param_groups, sched.lr_lambdas):
+            g["lr"] = g["initial_lr"] * lam(start)
+        sched._last_lr = [g["lr"] for g in optim.param_groups]
     if ckpt:
         model.load_state_dict(ckpt["model"], strict=True)
         optim.load_state_dict(ckpt["optimizer"])
@@ -535,6 +564,10 @@ def train(args: argparse.Namespace, group: ProcessGroup | None = None) -> dict:
              "threads": args.threads})
         if changed and group.main:
             print(f"resuming at step {step} with changed settings: {changed}", file=sys.stderr)
+    elif start:   # a new phase from given weights: the log says where its steps come from
+        log({"kind": "init", "step": step, "time": 0.0, "init": str(args.init),
+             "lr": sched.get_last_lr()[0], "note": "weights from --init counted as step "
+             f"{step}; Adam's moments and the weight average start fresh there"})
     t0 = time.time()
     bar = None
     if not args.no_progress and group.main:

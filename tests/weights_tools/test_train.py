@@ -354,3 +354,69 @@ def _running(pid: int) -> bool:
             return fh.read().split(")")[-1].split()[0] != "Z"
     except FileNotFoundError:
         return False
+
+
+def test_resume_from_committed_parts_is_exact(tmp_path):
+    """A last.pt split into parts (weights_tools.checkpoint_parts) resumes as the file does:
+    the same parameters, bit for bit, as the uninterrupted run."""
+    from weights_tools.checkpoint_parts import split
+
+    full, part = tmp_path / "full", tmp_path / "part"
+    args = SMALL + ["--iters", "3", "--val-every", "0", "--threads", "1"]
+    threads = torch.get_num_threads()
+    try:
+        torch.manual_seed(0)
+        train(build_parser().parse_args(args + ["--out", str(full)]))
+        torch.manual_seed(0)
+        train(build_parser().parse_args(args + ["--out", str(part), "--stop-after", "1"]))
+        manifest = split(part / "last.pt", tmp_path / "parts", part_bytes=50_000)
+        assert len(list((tmp_path / "parts").glob("last.pt.part[0-9]*"))) > 2
+        (part / "last.pt").unlink()
+        res = train(build_parser().parse_args(args + ["--out", str(part), "--resume",
+                                                      str(manifest)]))
+    finally:
+        torch.set_num_threads(threads)
+    assert res["step"] == 3
+    fa = torch.load(full / "last.pt", weights_only=True)["model"]
+    fb = torch.load(part / "last.pt", weights_only=True)["model"]
+    assert all(torch.equal(fa[k], fb[k]) for k in fa)
+
+
+def test_init_step_continues_the_plan_from_given_weights(tmp_path):
+    """--init W --init-step S: the run starts at step S with W's weights, its lr is the plan's
+    cosine at S times a fresh warm-up ramp, pairs are counted from S, the log says so."""
+    import math
+
+    from weights_tools.train import lr_lambda
+
+    src = tmp_path / "src"
+    torch.manual_seed(0)
+    train(build_parser().parse_args(SMALL + ["--out", str(src), "--iters", "1",
+                                             "--val-every", "0", "--seed", "5"]))
+    init = src / "last.pt"
+    out = tmp_path / "b"
+    base = SMALL[:-1] + ["4", "--iters", "20", "--val-every", "0", "--out", str(out),
+                         "--init", str(init)]        # --warmup 4
+    res = train(build_parser().parse_args(base + ["--init-step", "12", "--stop-after", "13"]))
+    assert res["step"] == 13
+    rows = [json.loads(x) for x in (out / "log.jsonl").read_text().splitlines()]
+    assert rows[0]["kind"] == "init" and rows[0]["step"] == 12 and rows[0]["init"] == str(init)
+    t = [r for r in rows if r["kind"] == "train"]
+    assert [r["step"] for r in t] == [13] and t[0]["pairs_seen"] == 13 * 2
+    f = lr_lambda(20, 4, 0.05, start=12)
+    cos = 0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * (13 - 4) / 16))
+    assert t[0]["lr"] == pytest.approx(1e-3 * cos * 2 / 4)     # second step of the ramp
+    assert f(12) == pytest.approx((0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * 8 / 16))) / 4)
+    assert f(16) == pytest.approx(0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * 12 / 16)))
+    assert lr_lambda(20, 4, 0.05)(2) == pytest.approx(3 / 4)   # start 0: the plain plan
+    # the weights it started from are --init's (made from another seed than this run's, so a
+    # run that ignored --init would be far off; one Adam step of lr ~1e-4 moves them little).
+    # Batch-norm statistics are buffers that one training forward moves a lot: not compared.
+    w0 = torch.load(init, weights_only=True)["model"]
+    w1 = torch.load(out / "last.pt", weights_only=True)["model"]
+    params = [k for k in w0 if "running_" not in k and "num_batches" not in k]
+    bad = [k for k in params if not torch.allclose(w0[k], w1[k], atol=5e-3)]
+    assert not bad, bad
+    with pytest.raises(ValueError, match="--init-step 3 needs --init"):
+        train(build_parser().parse_args(SMALL + ["--out", str(tmp_path / "c"), "--iters", "5",
+                                                 "--init-step", "3"]))
