@@ -602,8 +602,8 @@ def _export(args: argparse.Namespace) -> int:
     out = export_model(args.out, format=args.format, model=model, precision=args.precision,
                        opset=args.opset)
     _say(f"bclfilter export: {args.format} ({args.precision}) written to {out} in "
-         f"{time.perf_counter() - t0:.0f} s; inputs x (B, N, 4), outputs kept (B, N/4), "
-         f"weights (B, N/4); open it with bclfilter.load_exported({str(out)!r})")
+         f"{time.perf_counter() - t0:.0f} s; inputs x (B, N, 4), outputs kept (B, N2), "
+         f"weights (B, N2) (N2 = config.kept_sizes(N)[1]); open it with bclfilter.load_exported({str(out)!r})")
     return 0
 
 

@@ -12,8 +12,9 @@ consumes:
 
 * input ``x``: ``(B, N, 4)`` float32 correspondences ``[x1 y1 x2 y2]`` normalised by the
   intrinsics, ``B >= 1``, ``N >= 32`` (both dynamic);
-* output ``kept``: ``(B, N2)`` int64 indices INTO THE INPUT of the ``N2 = floor(floor(N *
-  ratio) * ratio)`` points the network keeps (``BCLNetOutput.kept[1]``, best first);
+* output ``kept``: ``(B, N2)`` int64 indices INTO THE INPUT of the ``N2`` points the network
+  keeps (``config.kept_sizes(N)[1]``: ``floor(floor(N * ratio) * ratio)``, or more of a small
+  input under a ``config.min_kept`` floor; ``BCLNetOutput.kept[1]``, best first);
 * output ``weights``: ``(B, N2)`` float32 eight-point weights of those points
   (``BCLNetOutput.eight_point_weights``, summing to ~1 per pair).
 
@@ -23,9 +24,9 @@ weighted eight-point on ``x[kept]`` as the config says, the residuals and scores
 returns the same ``BCLNetOutput`` fields the pipeline uses (``E_hat``, ``residuals``,
 ``scores``, ``kept``; ``logits`` is empty).
 
-The two top-k of the pruning modules keep ``k = floor(N * ratio)`` points: computed from the
-input's symbolic size inside the graph (``(N * p) // q`` with ``ratio = p / q``), so one file
-serves every ``N`` (tests check N = 300 and 1500 against the eager model). The export uses the
+The two top-k of the pruning modules keep ``k = floor(N * ratio)`` points (at least ``min(N,
+min_kept)``): computed from the input's symbolic size inside the graph (``(N * p) // q`` with
+``ratio = p / q``, the floor with symbolic max / min), so one file serves every ``N`` (tests check N = 300 and 1500 against the eager model). The export uses the
 ``"reference"`` graph convolution (one k-NN top-k over the whole distance row, no Python loops
 over row chunks, which would fix N); it computes the same function as the default ``"fast"``
 path from the same parameters.
@@ -66,6 +67,20 @@ def _ratio_fraction(ratio: float) -> tuple[int, int]:
     return f.numerator, f.denominator
 
 
+def _kept_size(n, p: int, q: int, floor: int):
+    """``BCLNetConfig.kept_sizes``'s rule, ``max((n * p) // q, min(n, floor))``, on a size
+    that stays symbolic in the exported graph: Python's ``max`` / ``min`` would compare and
+    bake the example's branch in. ``torch.export`` (ONNX) hands ``n`` over as a SymInt, for
+    which ``torch.sym_max`` / ``sym_min`` are recorded; ``torch.jit.trace`` hands it over as
+    a 0-dim tensor, for which ``torch.maximum`` / ``clamp`` are."""
+    k = (n * p) // q
+    if floor <= 0:
+        return k
+    if isinstance(n, torch.Tensor):
+        return torch.maximum(k, torch.clamp(n, max=floor))
+    return torch.sym_max(k, torch.sym_min(n, floor))
+
+
 class _Graph(nn.Module):
     """BCLNet's forward up to the eight-point: ``x (B, N, 4) -> (kept (B, N2), weights (B,
     N2))``. Mirrors ``BCLNet.forward`` step by step (same modules, same parameters); only the
@@ -75,17 +90,18 @@ class _Graph(nn.Module):
         super().__init__()
         self.pruning_0, self.pruning_1 = model.pruning_0, model.pruning_1
         self.p, self.q = _ratio_fraction(model.config.ratio)
+        self.floor = int(model.config.min_kept)
 
     def forward(self, x: torch.Tensor):
         b, n = x.shape[0], x.shape[1]
         _, w0, w1 = self.pruning_0(x.transpose(1, 2))
-        n1 = (n * self.p) // self.q
+        n1 = _kept_size(n, self.p, self.q, self.floor)
         w1_kept, idx0 = torch.topk(w1, n1, dim=1, sorted=True)
         x1 = torch.gather(x, 1, idx0.unsqueeze(-1).expand(b, n1, 4))
         w0_kept = torch.gather(w0, 1, idx0)
         weights = torch.relu(torch.tanh(torch.stack([w0_kept, w1_kept], dim=-1)))
         feats, _, w1b = self.pruning_1(torch.cat([x1, weights], dim=-1).transpose(1, 2))
-        n2 = (n1 * self.p) // self.q
+        n2 = _kept_size(n1, self.p, self.q, self.floor)
         idx1 = torch.topk(w1b, n2, dim=1, sorted=True)[1]
         feats = torch.gather(feats, 2, idx1.unsqueeze(1).expand(b, feats.shape[1], n2))
         head = self.pruning_1.predict_head(feats)

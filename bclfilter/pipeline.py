@@ -158,8 +158,9 @@ class PipelineResult:
         probabilities: ``(N,)`` float64 in ``[0, 1]``, BCLNet's full-size verification score
             ``th / (th + residual)`` (0.5 at its own threshold ``1e-4``); the 0/1 ``inliers``
             when the network did not run.
-        kept: ``(M,)`` int64 indices of the ``M = N/4`` points the network kept for its
-            eight-point (best first); empty when the network did not run.
+        kept: ``(M,)`` int64 indices of the ``M = N/4`` points (``config.kept_sizes(N)[1]``)
+            the network kept for its eight-point (best first); empty when the network did not
+            run.
         candidates: ``(C,)`` int64 indices handed to the refinement backend (all ``N`` for
             PROSAC and the fallback, empty for the network-only path).
         backend: what produced ``E``: ``"BCLNET"``, ``"BCLNET+<backend>"``, or the fallback's

@@ -103,6 +103,8 @@ def main(argv=None) -> None:
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--keep-ratios", default="", help="e.g. 0.5,0.6,0.7,0.8 (default: the "
                     "weights' own)")
+    ap.add_argument("--min-kept", default="", help="e.g. 0,128,256: BCLNetConfig.min_kept "
+                    "floors to try at every keep ratio (default: the weights' own)")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     variants = args.variants.split(",")
@@ -111,17 +113,22 @@ def main(argv=None) -> None:
     model = load_model(args.weights, precision="fp32")
     os.environ["BCLFILTER_WEIGHTS"] = args.weights
     ratios = [float(r) for r in args.keep_ratios.split(",") if r] or [model.config.ratio]
-    for suite, ratio in [(s, r) for s in args.suites.split(",") for r in ratios]:
-        run_suite(model_at_ratio(model, ratio), suite, variants, args.limit,
-                  f"weights {args.weights}, keep ratio {ratio:g}")
+    floors = [int(m) for m in args.min_kept.split(",") if m] or [model.config.min_kept]
+    for suite, ratio, floor in [(s, r, m) for s in args.suites.split(",") for r in ratios
+                                for m in floors]:
+        run_suite(model_at_ratio(model, ratio, floor), suite, variants, args.limit,
+                  f"weights {args.weights}, keep ratio {ratio:g}, min_kept {floor}")
 
 
-def model_at_ratio(model, ratio: float):
-    """The same weights at pruning ratio ``ratio``, eval mode, without the config's own
-    re-solves (each variant sets its own, so the forward need not run them)."""
+def model_at_ratio(model, ratio: float, min_kept: int | None = None):
+    """The same weights at pruning ratio ``ratio`` (and floor ``min_kept``; default the
+    config's), eval mode, without the config's own re-solves (each variant sets its own, so
+    the forward need not run them)."""
     import dataclasses
 
-    m = type(model)(dataclasses.replace(model.config, ratio=ratio, irls_steps=0))
+    floor = model.config.min_kept if min_kept is None else min_kept
+    m = type(model)(dataclasses.replace(model.config, ratio=ratio, min_kept=floor,
+                                        irls_steps=0))
     m.load_state_dict(model.state_dict())
     return m.eval()
 

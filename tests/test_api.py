@@ -129,7 +129,8 @@ def test_info_dict(scene, model):
     E, mask, info = bclfilter.find_essential_bcl(scene["p1"], scene["p2"], scene["K"],
                                                  model=model, return_info=True)
     n = len(scene["p1"])
-    assert info["probabilities"].shape == (n,) and info["kept"].shape == (n // 4,)
+    assert info["probabilities"].shape == (n,)
+    assert info["kept"].shape == (model.config.kept_sizes(n)[1],)
     assert info["num_inliers"] == int(mask.sum())
     assert info["backend"] == "BCLNET+POSELIB" and info["fallback"] is None
     assert info["R"].shape == (3, 3) and info["t"].shape == (3,)

@@ -59,7 +59,8 @@ def _check_against_eager(exported, model, scenes):
         with torch.inference_mode():
             ref = model(x)
         kept, w = exported.graph(torch.cat([x, x]))  # B = 2: the batch dim is dynamic too
-        assert kept.shape == (2, n // 4) and w.shape == (2, n // 4)
+        n2 = model.config.kept_sizes(n)[1]
+        assert kept.shape == (2, n2) and w.shape == (2, n2)
         assert torch.equal(kept[0], kept[1])
         # the same points, but for a tie at the N/4 cut: float32 rounding differs (the export
         # uses the "reference" graph convolution), which may swap the last kept point
@@ -116,6 +117,31 @@ def test_onnx_export_is_dynamic_in_n_and_equals_eager(onnx_file, model, scenes):
     _, m = bclfilter.find_essential_bcl(p.kp1, p.kp2, p.K1, cameraMatrix2=p.K2, model=model,
                                         refine="magsac")
     np.testing.assert_array_equal(out["inliers"].numpy(), m[:, 0] > 0)
+
+
+@pytest.mark.parametrize("fmt", ["torchscript", "onnx"])
+def test_min_kept_floor_stays_dynamic_in_the_exported_graph(tmp_path, fmt):
+    """One file, every N: under a min_kept floor the kept sizes follow config.kept_sizes on
+    both sides of the floor (N = 100: all kept; 300: the floor; 1500: N / 4), the same points
+    as the eager model. Python's max / min in the graph would bake the example N's branch."""
+    from bclfilter.model import BCLNet, BCLNetConfig
+
+    if fmt == "onnx":
+        pytest.importorskip("onnxruntime")
+        pytest.importorskip("onnxscript")
+    torch.manual_seed(0)
+    model = BCLNet(BCLNetConfig(clusters=8, min_kept=120)).eval()
+    path = export_model(tmp_path / f"m.{fmt}", format=fmt, model=model, example_n=512)
+    exported = load_exported(path)
+    g = torch.Generator().manual_seed(1)
+    for n, n2 in ((100, 100), (300, 120), (1500, 375)):
+        assert model.config.kept_sizes(n)[1] == n2
+        x = torch.rand(1, n, 4, generator=g) * 2 - 1
+        kept, _ = exported.graph(x)
+        with torch.inference_mode():
+            ref = model(x).kept[1][0]
+        assert kept.shape == (1, n2)
+        assert len(set(kept[0].tolist()) ^ set(ref.tolist())) <= 2   # a tie at the cut
 
 
 def test_export_arguments_and_foreign_files(tmp_path, model):

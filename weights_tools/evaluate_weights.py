@@ -106,9 +106,12 @@ def weights_record(weights: str) -> dict:
 
 
 def summarise(out: Path) -> dict:
-    """``{row name: {"mAP5", "median"}}`` from the files a :func:`measure` wrote."""
+    """``{row name: {"mAP5", "median"}}`` from the files a :func:`measure` wrote (a suite
+    whose file is not there yet, in a directory that ``--jobs`` filled in part, has no rows)."""
     rows: dict[str, dict] = {}
     for suite in ("synthetic-v1", "rendered-v1"):
+        if not (out / f"{suite}.json").is_file():
+            continue
         res = json.loads((out / f"{suite}.json").read_text())
         for method, by_bucket in res["results"].items():
             for bucket, r in by_bucket.items():

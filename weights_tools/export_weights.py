@@ -133,7 +133,7 @@ def configure(path: Path, settings: dict, out: Path | None = None) -> dict:
     eight-point and its re-solves, the verification threshold): a field the state dict's
     shapes depend on would no longer fit the tensors. Returns the new config dict."""
     obj = _load_exported(path)
-    free = {"eight_point", "irls_steps", "irls_final_threshold", "inlier_threshold"}
+    free = {"eight_point", "irls_steps", "irls_final_threshold", "inlier_threshold", "min_kept"}
     bad = sorted(set(settings) - free)
     if bad:
         raise ValueError(f"only the parameter-free config fields {sorted(free)} can change in "

@@ -18,8 +18,9 @@ IMPLS = ("fast", "reference")
 
 @dataclass
 class BCLNetOutput:
-    """What ``BCLNet.forward`` returns (B pairs, N input correspondences, N1 = floor(N*ratio),
-    N2 = floor(N1*ratio)).
+    """What ``BCLNet.forward`` returns (B pairs, N input correspondences, ``(N1, N2) =
+    config.kept_sizes(N)``: ``N1 = floor(N*ratio)``, ``N2 = floor(N1*ratio)`` unless a
+    ``config.min_kept`` floor keeps more of a small input).
 
     Attributes:
         logits: the five logit tensors the loss supervises, ``[w0 (B, N), w1 (B, N),
@@ -164,15 +165,14 @@ class BCLNet(nn.Module):
             raise ValueError(f"BCLNet needs at least {n_min} correspondences per pair "
                              f"(k-NN graphs of k={self.config.knn} and an eight-point on "
                              f"N/4 >= 8 points), got N={n}")
-        ratio = self.config.ratio
         x = x.float() if x.dtype in (torch.float16, torch.bfloat16) else x
         with autocast(self.resolved_precision(x.device), x.device):
-            return self._forward(x, b, n, ratio)
+            return self._forward(x, b, n)
 
-    def _forward(self, x: torch.Tensor, b: int, n: int, ratio: float) -> BCLNetOutput:
+    def _forward(self, x: torch.Tensor, b: int, n: int) -> BCLNetOutput:
         # Pruning module 0 on all N points.
         _, w0, w1 = self.pruning_0(x.transpose(1, 2))
-        n1 = int(n * ratio)
+        n1, n2 = self.config.kept_sizes(n)
         w1_kept, idx0 = torch.topk(w1, n1, dim=1, sorted=True)
         x1 = torch.gather(x, 1, idx0.unsqueeze(-1).expand(b, n1, 4))
         w0_kept = torch.gather(w0, 1, idx0)
@@ -180,7 +180,6 @@ class BCLNet(nn.Module):
 
         # Pruning module 1 on the kept half, with module 0's weights as extra channels.
         feats, w0b, w1b = self.pruning_1(torch.cat([x1, weights], dim=-1).transpose(1, 2))
-        n2 = int(n1 * ratio)
         idx1_local = torch.topk(w1b, n2, dim=1, sorted=True)[1]
         x2 = torch.gather(x1, 1, idx1_local.unsqueeze(-1).expand(b, n2, 4))
         feats = torch.gather(feats, 2, idx1_local.unsqueeze(1).expand(b, feats.shape[1], n2))

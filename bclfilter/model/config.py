@@ -19,6 +19,8 @@ EIGHT_POINTS = ("official", "conditioned")
 
 #: Most re-solves ``BCLNetConfig.irls_steps`` may ask for.
 IRLS_MAX = 100
+#: Largest ``BCLNetConfig.min_kept``.
+MIN_KEPT_MAX = 100_000
 
 
 def _check_ranges(cfg) -> None:
@@ -52,6 +54,10 @@ def _check_ranges(cfg) -> None:
                             f"{type(v).__name__} {v!r}")
         if v <= 0:
             raise ValueError(f"BCLNetConfig.{name} must be positive, got {v!r}")
+    v = cfg.min_kept
+    if isinstance(v, bool) or not isinstance(v, numbers.Integral) or not 0 <= v <= MIN_KEPT_MAX:
+        raise ValueError(f"BCLNetConfig.min_kept must be a whole number in [0, {MIN_KEPT_MAX}], "
+                         f"got {type(v).__name__} {v!r}")
     v = cfg.irls_steps
     if isinstance(v, bool) or not isinstance(v, numbers.Integral) or not 0 <= v <= IRLS_MAX:
         raise ValueError(f"BCLNetConfig.irls_steps must be a whole number in [0, {IRLS_MAX}], "
@@ -77,6 +83,12 @@ class BCLNetConfig:
         groups: groups of the annular (grouped graph) convolution per module ((3, 2)); the k
             neighbours, in distance order, form ``groups`` groups of ``k // groups``.
         ratio: fraction of correspondences each pruning module keeps (0.5).
+        min_kept: each pruning module keeps at least ``min(n, min_kept)`` of its ``n`` input
+            points (:meth:`kept_sizes`); 0 (the paper, official checkpoints) keeps
+            ``floor(n * ratio)`` at every size. A floor M changes nothing where ``N / 4 >= M``
+            and keeps more of a small input (ratio-tested matches: N ~ 360 keeps N / 4 ~ 90
+            points, too few for the eight-point; docs/failure_analysis.md, "Follow-up 3").
+            No parameters.
         heads: attention heads of BCMA (4).
         reduction: channel reduction r of the BCR global branch (4).
         inlier_threshold: symmetric epipolar distance (normalised coordinates) below which the
@@ -99,6 +111,7 @@ class BCLNetConfig:
     knn: tuple[int, int] = (9, 6)
     groups: tuple[int, int] = (3, 2)
     ratio: float = 0.5
+    min_kept: int = 0
     heads: int = 4
     reduction: int = 4
     inlier_threshold: float = 1e-4
@@ -166,13 +179,22 @@ class BCLNetConfig:
         a, b = math.log(self.inlier_threshold), math.log(self.irls_final_threshold)
         return tuple(math.exp(a + (b - a) * i / (k - 1)) for i in range(k))
 
+    def kept_sizes(self, n: int) -> tuple[int, int]:
+        """``(N1, N2)``: the points pruning module 0 and 1 keep of ``N = n`` inputs,
+        ``N1 = max(floor(N * ratio), min(N, min_kept))`` and the same rule on ``N1`` for ``N2``."""
+        n1 = max(int(n * self.ratio), min(n, self.min_kept))
+        return n1, max(int(n1 * self.ratio), min(n1, self.min_kept))
+
     @property
     def min_correspondences(self) -> int:
         """Smallest N the network accepts.
 
         Module 0 needs N >= k0 for its k-NN graph, module 1 needs floor(N * ratio) >= k1, and
         the weighted eight-point needs at least 8 of the floor(floor(N * ratio) * ratio) points
-        it keeps. Returns the smallest N satisfying all three (32 for the defaults).
+        it keeps. Returns the smallest N satisfying all three (32 for the defaults). A
+        ``min_kept`` floor would let smaller inputs through (9 points: no pruning at all);
+        it is left out on purpose, so that below this N the pipeline's fallback stays what it
+        was measured to be (``benchmarks/small_n.py``).
         """
         n = 1
         while True:

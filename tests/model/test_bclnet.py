@@ -38,6 +38,21 @@ def test_output_shapes(model, b, n):
         assert len(set(out.kept[0][i].tolist())) == n1
 
 
+def test_min_kept_floor_sets_the_kept_sizes_and_keeps_the_top_scores(model):
+    """A min_kept floor changes only how many points each module keeps: the same weights,
+    module 0's top-N1 of the same w1 (its N1 = 60 first ones are the plain model's 50 and 10
+    more), and the eight-point on N2 = 60 points."""
+    floored = BCLNet(BCLNetConfig(min_kept=60)).eval()
+    floored.load_state_dict(model.state_dict())
+    x = _x(2, 100, seed=5)
+    with torch.no_grad():
+        a, b = model(x), floored(x)
+    assert [t.shape[1] for t in b.kept] == [60, 60] and b.eight_point_weights.shape == (2, 60)
+    assert torch.equal(a.logits[1], b.logits[1])          # module 0 sees the same input
+    assert torch.equal(b.kept[0][:, :50], a.kept[0])
+    assert torch.allclose(b.eight_point_weights.sum(-1), torch.ones(2), atol=1e-4)
+
+
 def test_kept_points_are_the_top_w1(model):
     with torch.no_grad():
         out = model(_x(1, 80))

@@ -65,3 +65,21 @@ def test_irls_steps_default_to_the_paper_and_fall_geometrically():
 def test_irls_fields_are_checked(kw, match):
     with pytest.raises((ValueError, TypeError), match=match):
         BCLNetConfig(**kw)
+
+
+def test_min_kept_floor_keeps_more_of_small_inputs_only():
+    plain, floored = BCLNetConfig(), BCLNetConfig(min_kept=200)
+    assert plain.min_kept == 0 and plain.kept_sizes(363) == (181, 90)
+    # N = 363 (ratio-tested matches): module 0 keeps 200 of 363, module 1 all 200 of them
+    assert floored.kept_sizes(363) == (200, 200)
+    assert floored.kept_sizes(150) == (150, 150)      # fewer than the floor: everything
+    assert floored.kept_sizes(600) == (300, 200)      # the floor binds in module 1 only
+    assert floored.kept_sizes(2000) == plain.kept_sizes(2000) == (1000, 500)
+    assert floored.min_correspondences == plain.min_correspondences == 32   # not lowered
+    assert BCLNetConfig.from_dict(floored.to_dict()) == floored
+
+
+@pytest.mark.parametrize("v", [-1, 2.5, True, 100_001])
+def test_min_kept_is_checked(v):
+    with pytest.raises(ValueError, match="min_kept"):
+        BCLNetConfig(min_kept=v)

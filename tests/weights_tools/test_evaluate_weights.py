@@ -131,3 +131,21 @@ def test_measure_reruns_only_the_named_jobs_and_records_it(tmp_path, monkeypatch
     assert json.loads((tmp_path / "a" / "summary.json").read_text()) == summary
     with pytest.raises(ValueError, match="unknown job"):
         ev.measure("v1", tmp_path / "a", only=["strecha_gaps99"])
+
+
+def test_measure_into_a_new_directory_with_only_some_jobs(tmp_path, monkeypatch):
+    """--jobs into an empty --out: the summary holds the rows of the files written so far
+    (the bench suites' files are not there yet), not a crash after the measurements."""
+    import sys
+
+    import weights_tools.evaluate_weights as ev
+
+    writer = ("import json, sys; p = sys.argv[sys.argv.index('--json') + 1]; "
+              "json.dump({'network': {'mAP5': 80.0, 'median': 1.0, 'errs': [1.0] * 60}}, "
+              "open(p, 'w'))")
+    monkeypatch.setattr(ev, "_jobs", lambda weights, out: [
+        ("synthetic-v1", [sys.executable, "-c", "raise SystemExit(3)"]),
+        ("strecha_gaps234_ratio", [sys.executable, "-c", writer])])
+    summary = ev.measure("v1", tmp_path / "new", only=["strecha_gaps234_ratio"])
+    assert list(summary["rows"]) == ["strecha_gaps234_ratio network"]
+    assert json.loads((tmp_path / "new" / "summary.json").read_text()) == summary

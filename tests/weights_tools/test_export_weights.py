@@ -66,3 +66,12 @@ def test_cli_configure_needs_a_setting(exported, capsys):
     assert "--set" in capsys.readouterr().err
     assert main(["--configure", str(path), "--set", "irls_steps=3"]) == 0
     assert load_model(path).config.irls_steps == 3
+
+
+def test_configure_sets_the_kept_points_floor(exported):
+    path, _ = exported
+    assert configure(path, {"min_kept": 384})["min_kept"] == 384
+    model = load_model(path)
+    assert model.config.min_kept == 384 and model.config.kept_sizes(363) == (363, 363)
+    with pytest.raises(ValueError, match="parameter-free"):
+        configure(path, {"clusters": 8})
