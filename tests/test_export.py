@@ -73,7 +73,11 @@ def _check_against_eager(exported, model, scenes):
         assert (w[0, both] - w_ref).abs().sum() / w_ref.abs().sum() < 0.05
         out = exported(x.double())
         e, e_ref = out.E_hat[0], ref.E_hat[0].double()
-        assert torch.allclose(e * torch.sign((e * e_ref).sum()), e_ref, atol=1e-2)
+        if a == b:
+            assert torch.allclose(e * torch.sign((e * e_ref).sum()), e_ref, atol=1e-2)
+        else:   # one point swapped at the cut moves E: at N = 1500 under the shipped floor
+            # (384 kept points, 30 % inliers) by 2.3 degrees as a 9-vector (cos 0.9992)
+            assert abs(float((e * e_ref).sum())) >= 0.998
         # the final masks: identical after the default refinement, ~identical network-only
         for refine in ("magsac", None):
             E0, m0, info0 = bclfilter.find_essential_bcl(p.kp1, p.kp2, p.K1, cameraMatrix2=p.K2,

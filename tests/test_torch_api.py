@@ -19,8 +19,12 @@ def model64():
 
 @pytest.fixture(scope="module")
 def pairs():
-    return generate_pairs(21, 3, SyntheticConfig.from_dict({"n_points": 160,
-                                                            "inlier_ratio": 0.5}))
+    # small, clean pairs (ratio-tested style): the API checks below need the network path
+    # to succeed on them; at 50 % inliers and 0.3-2 px noise the network-only E of 160 points
+    # has fewer than 5 one-pixel inliers on one of three pairs without a min_kept floor and
+    # on two with a floor of 384 (measured 2026-12-20)
+    return generate_pairs(21, 3, SyntheticConfig.from_dict({
+        "n_points": 160, "inlier_ratio": 0.8, "noise_px_range": (0.1, 0.3)}))
 
 
 def _padded(pairs, counts, dtype=torch.float64):

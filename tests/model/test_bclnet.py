@@ -53,6 +53,18 @@ def test_min_kept_floor_sets_the_kept_sizes_and_keeps_the_top_scores(model):
     assert torch.allclose(b.eight_point_weights.sum(-1), torch.ones(2), atol=1e-4)
 
 
+def test_min_kept_floor_changes_nothing_from_four_times_the_floor(model):
+    """N >= 4 * min_kept: both modules keep floor(n / 2) anyway, so the forward is the plain
+    one, output for output (what lets a floor ship without re-measuring N = 2000 suites)."""
+    floored = BCLNet(BCLNetConfig(min_kept=64)).eval()
+    floored.load_state_dict(model.state_dict())
+    x = _x(1, 256, seed=6)
+    with torch.no_grad():
+        a, b = model(x), floored(x)
+    assert all(torch.equal(u, v) for u, v in zip(a.kept, b.kept))
+    assert torch.equal(a.E_hat, b.E_hat) and torch.equal(a.scores, b.scores)
+
+
 def test_kept_points_are_the_top_w1(model):
     with torch.no_grad():
         out = model(_x(1, 80))
