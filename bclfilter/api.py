@@ -17,8 +17,9 @@ Decisions (the OpenCV documentation is silent on a learned filter, so these are 
   produced ``E`` (see ``bclfilter.pipeline``).
 * ``method`` keeps OpenCV's meaning when named: ``cv2.RANSAC``, ``cv2.LMEDS``, the
   ``cv2.USAC_*`` flags (``USAC_PARALLEL`` too) run that estimator on the network-guided
-  candidates (the ``N/4`` points the network keeps; all points in the network's order for
-  ``cv2.USAC_PROSAC`` and for small ``N``), then the final refit on all points. OpenCV
+  candidates (the ``N/4`` points the network keeps, at least ``min(N, config.min_kept)``;
+  all points in the network's order for ``cv2.USAC_PROSAC`` and for small ``N``), then the
+  final refit on all points. OpenCV
   estimators run in a pixel-scaled frame (``f * x``, ``K = diag(f, f, 1)``), where OpenCV 5's
   USAC behaves as on pixel input. Not naming a method gets the measured best default: PoseLib's
   LO-RANSAC on the network's best-ranked points, the refit on all points, and a plain PoseLib

@@ -30,7 +30,8 @@ Rules (the same in every path, so the mask always agrees with the returned E):
   the top subset with the smallest ``N/4`` lost (91.7), hence the ``TOP_MIN`` floor (100.0).
 * **Named estimator** (``refine="RANSAC"``, ``"LMEDS"``, ``"USAC_*"`` incl.
   ``"USAC_PARALLEL"``, or a backend object): that estimator on network-guided candidates: by
-  default (``candidates="auto"``) the ``N/4`` points the network kept (``"kept"``), ALL points
+  default (``candidates="auto"``) the ``N/4`` points the network kept (``"kept"``; at least
+  ``min(N, model.config.min_kept)``, ``BCLNetConfig.kept_sizes``), ALL points
   in order of decreasing probability for ``USAC_PROSAC`` and below ``SMALL_N`` points. The
   paper's RANSAC post-processing, the points BCLNet's own verification accepts, is
   ``candidates="verified"``.
