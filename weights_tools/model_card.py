@@ -43,12 +43,15 @@ def phases(rows: list[dict], upto: int) -> list[dict]:
     """The run cut at its resumes, up to step ``upto``: per phase its first and last step, the
     settings its resume changed, its threads and training processes (``--procs``: 1 until a
     resume changes it, which the resume row records), and its throughput (pairs per hour of
-    wall time, measured between the phase's first and last ``train`` rows)."""
+    wall time, measured between the phase's first and last ``train`` rows). A log that begins
+    with an ``init`` row (``train --init-step S``) starts its first phase at step S."""
     out, cur = [], {"start": 0, "changed": {}, "train": [], "procs": 1}
     for r in rows:
         if r.get("step", 0) > upto:
             break
-        if r["kind"] == "resume":
+        if r["kind"] == "init":   # a phase begun from given weights (--init-step): its step
+            cur["start"] = r["step"]
+        elif r["kind"] == "resume":
             out.append(cur)
             changed = r.get("changed", {})
             procs = changed["procs"][1] if "procs" in changed else cur["procs"]

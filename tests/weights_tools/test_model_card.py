@@ -56,6 +56,18 @@ def test_phases_carry_the_process_count_until_a_resume_changes_it():
     assert [p["procs"] for p in phases(rows, upto=60)] == [1, 2, 2]
 
 
+def test_a_log_begun_at_a_given_step_starts_its_first_phase_there():
+    rows = [{"kind": "init", "step": 14200, "time": 0.0, "init": "v2.pt"},
+            {"kind": "train", "step": 14210, "time": 10.0, "pairs_seen": 113680},
+            {"kind": "train", "step": 14220, "time": 20.0, "pairs_seen": 113760},
+            {"kind": "resume", "step": 14220, "changed": {"procs": [1, 2]}, "threads": 1},
+            {"kind": "train", "step": 14230, "time": 30.0, "pairs_seen": 113840},
+            {"kind": "train", "step": 14240, "time": 35.0, "pairs_seen": 113920}]
+    ph = phases(rows, upto=14240)
+    assert [(p["start"], p["end"], p["procs"]) for p in ph] == [(14200, 14220, 1),
+                                                                 (14220, 14240, 2)]
+
+
 def test_section_takes_every_number_from_the_file_log_and_evaluations(tmp_path):
     model = BCLNet(BCLNetConfig(eight_point="conditioned"))
     state = {k: v.half() if v.is_floating_point() else v for k, v in model.state_dict().items()}
