@@ -26,10 +26,11 @@ returns the same ``BCLNetOutput`` fields the pipeline uses (``E_hat``, ``residua
 
 The two top-k of the pruning modules keep ``k = floor(N * ratio)`` points (at least ``min(N,
 min_kept)``): computed from the input's symbolic size inside the graph (``(N * p) // q`` with
-``ratio = p / q``, the floor with symbolic max / min), so one file serves every ``N`` (tests check N = 300 and 1500 against the eager model). The export uses the
-``"reference"`` graph convolution (one k-NN top-k over the whole distance row, no Python loops
-over row chunks, which would fix N); it computes the same function as the default ``"fast"``
-path from the same parameters.
+``ratio = p / q``, the floor with symbolic max / min), so one file serves every ``N`` (tests
+check N = 300 and 1500 against the eager model, and N = 100 / 300 / 1500 under a floor). The
+export uses the ``"reference"`` graph convolution (one k-NN top-k over the whole distance row,
+no Python loops over row chunks, which would fix N); it computes the same function as the
+default ``"fast"`` path from the same parameters.
 """
 
 from __future__ import annotations

@@ -75,8 +75,8 @@ def _check_against_eager(exported, model, scenes):
         e, e_ref = out.E_hat[0], ref.E_hat[0].double()
         if a == b:
             assert torch.allclose(e * torch.sign((e * e_ref).sum()), e_ref, atol=1e-2)
-        else:   # one point swapped at the cut moves E: at N = 1500 under the shipped floor
-            # (384 kept points, 30 % inliers) by 2.3 degrees as a 9-vector (cos 0.9992)
+        else:   # one point swapped at a tie at the cut moves E: measured 2.3 degrees as a
+            # 9-vector (cos 0.9992) at N = 1500 with a floor of 384 (384 kept, 30 % inliers)
             assert abs(float((e * e_ref).sum())) >= 0.998
         # the final masks: identical after the default refinement, ~identical network-only
         for refine in ("magsac", None):

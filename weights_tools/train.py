@@ -447,22 +447,21 @@ def train(args: argparse.Namespace, group: ProcessGroup | None = None) -> dict:
     if args.init and not ckpt:
         load_init_weights(model, args.init)
     optim = torch.optim.Adam(model.parameters(), lr=args.lr)
-    start = getattr(args, "init_step", 0) or 0   # checkpoints before the flag: 0
+    start = args.init_step
     if start and not (args.init or ckpt):
         raise ValueError(f"--init-step {start} needs --init (the weights of step {start})")
     if not 0 <= start < args.iters:
         raise ValueError(f"--init-step must be in [0, --iters {args.iters}), got {start}")
-    sched = torch.optim.lr_scheduler.LambdaLR(optim, lr_lambda(args.iters, args.warmup,
-                                                               args.lr_final, start))
+    fresh_at = start if start and not ckpt else 0   # a new phase that begins at step S
+    if fresh_at:   # LambdaLR resumes from last_epoch only with the groups' initial_lr set
+        for g in optim.param_groups:
+            g["initial_lr"] = g["lr"]
+    sched = torch.optim.lr_scheduler.LambdaLR(
+        optim, lr_lambda(args.iters, args.warmup, args.lr_final, start),
+        last_epoch=fresh_at - 1)   # its first step puts it at S: lr = initial_lr * f(S)
     # process 0 draws from --seed as a single process does; process r > 0 from (seed, r)
     rng = np.random.default_rng(args.seed if group.main else [args.seed, group.rank])
-    step, best = 0, {"mAP5": -1.0, "f1": -1.0}
-    if start and not ckpt:   # the schedule's position at step S (LambdaLR counts its steps)
-        step = start
-        sched.last_epoch = start
-        for g, lam in zip(optim.param_groups, sched.lr_lambdas):
-            g["lr"] = g["initial_lr"] * lam(start)
-        sched._last_lr = [g["lr"] for g in optim.param_groups]
+    step, best = fresh_at, {"mAP5": -1.0, "f1": -1.0}   # a resume sets both from its file
     if ckpt:
         model.load_state_dict(ckpt["model"], strict=True)
         optim.load_state_dict(ckpt["optimizer"])
