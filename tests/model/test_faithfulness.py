@@ -11,6 +11,8 @@ choices (teacher forcing), and the plain end-to-end forward is checked with the 
 that survive the near-ties.
 """
 
+import copy
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
@@ -18,6 +20,7 @@ import torch
 
 from bclfilter.geometry import symmetric_epipolar_distance, weighted_eight_point
 from bclfilter.model import BCLNet, BCLNetConfig, from_official
+from bclfilter.model import graph_conv
 
 OWN_VECTOR = Path(__file__).parent / "data" / "bclnet_regression_vector.pt"
 
@@ -63,16 +66,62 @@ def _teacher_forced(model, x, ref_logits):
     return [w0[0], w1[0], w0b[0], w1b[0], head[0, 0]], e_hat[0]
 
 
+@contextmanager
+def _knn_graphs(replay=None):
+    """Record every k-NN graph the reference graph convolutions compute (yields the list), or,
+    given such a list, hand those graphs back in the same call order instead of searching."""
+    computed = graph_conv.knn_indices
+    graphs = [] if replay is None else list(replay)
+
+    def patched(features, k):
+        if replay is None:
+            graphs.append(computed(features, k))
+            return graphs[-1]
+        idx = graphs.pop(0)
+        assert idx.shape == (features.shape[0], features.shape[2], k)
+        return idx
+
+    graph_conv.knn_indices = patched
+    try:
+        yield graphs
+    finally:
+        graph_conv.knn_indices = computed
+
+
+def _float64_graphs(model, x, ref_logits):
+    """The k-NN graphs of the same teacher-forced network run in float64 (our own
+    :func:`graph_conv.knn_indices`, exact to ~1e-15, so no float32 near-tie decides them)."""
+    with _knn_graphs() as graphs:
+        _teacher_forced(copy.deepcopy(model).double(), x.double(),
+                        [t.double() for t in ref_logits])
+    return graphs
+
+
 @pytest.mark.parametrize("n", [1000, 2000])
 def test_every_stage_matches_official_forward(official_model, shared_reference, n):
-    """Element-wise, stage by stage, with the official pruning choices."""
+    """Element-wise, stage by stage, with the official pruning choices and the k-NN graphs of
+    a float64 run of the same network.
+
+    Why the graphs: the graph convolution groups a point's neighbours by rank, so the ORDER of
+    near-equal neighbours matters, not only the set. On a 2-core AMD EPYC (AVX2 only) point
+    800 of module 1's first BCR graph at N = 2000 has its 4th and 5th neighbours at squared
+    distances 1.4111348 and 1.4111358 (7e-7 apart at a feature norm of ~10, where float32
+    rounds at ~1e-6); float32 there swaps them, and module 1's logits then differ by 4e-3. The
+    official float32 run agrees with float64 at that point (module 1 within ~1e-5). The
+    graphs come from our own ``knn_indices`` on our own features, so a wrong k-NN or a wrong
+    layer before it still shows here as a logit difference.
+    """
     case = torch.load(shared_reference / "official_forward_vectors.pt",
                       weights_only=True)["cases"][n]
+    x = case["x"][None]
     with torch.no_grad():
-        logits, e_hat = _teacher_forced(official_model, case["x"][None], case["logits"])
+        graphs = _float64_graphs(official_model, x, case["logits"])
+        with _knn_graphs(replay=graphs):
+            logits, e_hat = _teacher_forced(official_model, x, case["logits"])
     # Module 0 sees the same input as the official run; its only k-NN near-tie (one point
-    # at N = 2000 whose 9th and 10th neighbours are equidistant to float32 rounding) moves
-    # that point's logits by ~1e-3. Everything else is within 1e-4.
+    # at N = 2000 whose 9th and 10th neighbours are equidistant to float32 rounding, which
+    # the official run broke the other way from float64) moves that point's logits by ~1e-3.
+    # Everything else is within 1e-4.
     for ours, ref in zip(logits[:2], case["logits"][:2]):
         d = (ours - ref).abs()
         assert (d <= 1e-4).float().mean() >= 0.999
@@ -92,20 +141,30 @@ def test_every_stage_matches_official_forward(official_model, shared_reference, 
 @pytest.mark.parametrize("impl", ["reference", "fast"])
 @pytest.mark.parametrize("n", [1000, 2000])
 def test_end_to_end_matches_official_forward(official_model, shared_reference, n, impl):
-    """The plain forward, with its own top-k choices. Near-ties broken differently in the
-    top-k move a few points in and out of the kept sets, so module 1 is compared as sorted
-    sets and E_hat with the tolerance that survives it (measured: 2e-6 at N = 1000, 4e-5 to
-    2e-4 at N = 2000 depending on the CPU and thread count)."""
+    """The plain forward, with its own top-k and k-NN choices. Near-ties broken differently
+    move a few points in and out of the kept sets or reorder a neighbourhood, so module 1 is
+    compared as sorted sets and E_hat with the tolerance that survives it (measured: 2e-6 at
+    N = 1000, 4e-5 to 2e-4 at N = 2000 depending on the CPU and thread count).
+
+    The fast path rounds differently from the reference (folded BatchNorm, per-tap
+    projections, chunked k-NN), so it meets more of the near-ties the other way. Measured on a
+    2-core AMD EPYC (AVX2 only), 2026-12-21, share of module 1's sorted logits within 1e-3 /
+    median difference, worst of its three outputs: reference 1.000 / 1.5e-5 at N = 2000,
+    fast 0.970 / 2.1e-4. A wrong model: 1 % of a weight's std added as noise to module 1's
+    first BCR graph convolution gives, on the fast path, 0.168 (N = 1000) and 0.732 (N = 2000)
+    in its worst output; the same in module 0 gives 0.328 and 0.032.
+    """
     case = torch.load(shared_reference / "official_forward_vectors.pt",
                       weights_only=True)["cases"][n]
     with torch.no_grad():
         out = official_model.set_impl(impl)(case["x"][None])
     official_model.set_impl("reference")
     ours = [t[0] for t in out.logits]
+    share, median = (0.98, 2e-4) if impl == "reference" else (0.95, 5e-4)
     for a, b in zip(ours[2:], case["logits"][2:]):
         d = (a.sort().values - b.sort().values).abs()
-        assert (d <= 1e-3).float().mean() >= 0.98
-        assert d.median() <= 2e-4
+        assert (d <= 1e-3).float().mean() >= share
+        assert d.median() <= median
     assert _sign_aligned_diff(out.E_hat[0], case["e_hat"]) <= (1e-4 if n == 1000 else 1e-3)
     rel = (out.residuals[0] - case["residuals"]).abs() / case["residuals"].clamp_min(1e-4)
     assert rel.median() <= 1e-3
