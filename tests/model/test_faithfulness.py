@@ -103,13 +103,14 @@ def test_every_stage_matches_official_forward(official_model, shared_reference, 
     a float64 run of the same network.
 
     Why the graphs: the graph convolution groups a point's neighbours by rank, so the ORDER of
-    near-equal neighbours matters, not only the set. On a 2-core AMD EPYC (AVX2 only) point
-    800 of module 1's first BCR graph at N = 2000 has its 4th and 5th neighbours at squared
-    distances 1.4111348 and 1.4111358 (7e-7 apart at a feature norm of ~10, where float32
-    rounds at ~1e-6); float32 there swaps them, and module 1's logits then differ by 4e-3. The
-    official float32 run agrees with float64 at that point (module 1 within ~1e-5). The
-    graphs come from our own ``knn_indices`` on our own features, so a wrong k-NN or a wrong
-    layer before it still shows here as a logit difference.
+    near-equal neighbours matters, not only the set. On a 2-core AMD EPYC (AVX2 only) at
+    N = 2000, float32 swaps two neighbours of point 800 (points 402 and 135, ranks 4 and 5) in
+    module 1's first BCR graph, where float64 and the official run agree, and module 1's logits
+    then differ by 4.1e-3; with the float64 graphs replayed, 3.5e-5 (all in float64: 6.1e-5).
+    1 % weight noise in that graph convolution still reads 1.1e-3 to 4.4e-3 under the replay.
+    ``python benchmarks/faithfulness_near_ties.py --reference ../shared/reference`` prints
+    these figures. The graphs come from our own ``knn_indices`` on our own features, so a
+    wrong k-NN or a wrong layer before it still shows here as a logit difference.
     """
     case = torch.load(shared_reference / "official_forward_vectors.pt",
                       weights_only=True)["cases"][n]
@@ -152,7 +153,8 @@ def test_end_to_end_matches_official_forward(official_model, shared_reference, n
     median difference, worst of its three outputs: reference 1.000 / 1.5e-5 at N = 2000,
     fast 0.970 / 2.1e-4. A wrong model: 1 % of a weight's std added as noise to module 1's
     first BCR graph convolution gives, on the fast path, 0.168 (N = 1000) and 0.732 (N = 2000)
-    in its worst output; the same in module 0 gives 0.328 and 0.032.
+    in its worst output; the same in module 0 gives 0.092 and 0.208
+    (``benchmarks/faithfulness_near_ties.py``).
     """
     case = torch.load(shared_reference / "official_forward_vectors.pt",
                       weights_only=True)["cases"][n]
