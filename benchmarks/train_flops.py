@@ -4,14 +4,13 @@ Issue 10 asks for 64,000 training pairs per hour, 4x v1's 16,000. This script as
 of that gap code could ever close on the machine at hand. It counts the floating-point work
 of one training step and divides the machine's measured matrix-product rate by it:
 
-* **work**: ``torch.utils.flop_counter.FlopCounterMode`` around the forward, the paper's loss
-  and the backward of the v2 run's network (conditioned eight-point), batch B of generated
+* **work**: ``speed.py``'s FLOP counter (``torch.utils.flop_counter``) around the forward, the
+  paper's loss and the backward of the v2 run's network (conditioned eight-point), batch B of generated
   pairs at each N. Only matrix products and convolutions are counted: the k-NN's distance
   products are among them, its top-k and the gathers are not. So the count is a lower bound
   on the step's work.
-* **rate**: float32 (and bfloat16) ``torch.mm`` in GFLOP/s on one thread, for the 1x1 conv
-  shape that dominates the network (128 x 128 weights times 128 x (B*N) features) and
-  for 1024^3.
+* **rate**: ``speed.py``'s float32 (and bfloat16) ``torch.mm`` GFLOP/s on one thread, for
+  1024^3, the k-NN distance product and the per-point layer at N = 2000; the best of the three.
 * **bound**: ``procs * rate / work per pair``, in pairs per hour at each N and averaged
   over the run's N distribution (log-uniform in ``--n-range``, mean time per pair).
 
@@ -25,11 +24,14 @@ from __future__ import annotations
 
 import argparse
 import math
-import time
+import sys
+from pathlib import Path
 
 import numpy as np
 import torch
-from torch.utils.flop_counter import FlopCounterMode
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))   # its sibling script
+from speed import _count, _measure_matmul  # noqa: E402
 
 from bclfilter.data.mix import MixConfig, sample_v2_batch
 from bclfilter.loss import BCLNetLoss
@@ -45,23 +47,19 @@ def step_flops(model: BCLNet, n: int, batch: int, rng: np.random.Generator) -> i
                               torch.device("cpu"))
     loss_fn = BCLNetLoss(essential_start=0)
     model.zero_grad(set_to_none=True)
-    with FlopCounterMode(display=False) as counter:
-        out = model(xs)
-        loss, _ = loss_fn(out, ys, virt, 1000)
+
+    def step() -> None:
+        loss, _ = loss_fn(model(xs), ys, virt, 1000)
         loss.backward()
-    return int(counter.get_total_flops())
+    return _count(step)["total"]
 
 
-def mm_rate(m: int, k: int, n: int, dtype: torch.dtype, seconds: float = 2.0) -> float:
-    """GFLOP/s of ``(m, k) @ (k, n)`` in ``dtype`` on the current thread count."""
-    a = torch.randn(m, k).to(dtype)
-    b = torch.randn(k, n).to(dtype)
-    torch.mm(a, b)
-    reps, t0 = 0, time.perf_counter()
-    while time.perf_counter() - t0 < seconds:
-        torch.mm(a, b)
-        reps += 1
-    return 2.0 * m * k * n * reps / (time.perf_counter() - t0) / 1e9
+def mm_rates(budget_s: float = 2.0) -> dict[str, float]:
+    """One-thread ``torch.mm`` GFLOP/s, ``"<dtype> <shape name> MxKxN"`` -> rate."""
+    r = _measure_matmul({"threads": 1, "size": 1024, "repeats": 3, "budget_s": budget_s})
+    return {f"{dtype} {name} {'x'.join(map(str, v['shape']))}": v["gflops_per_s"]
+            for dtype, key in (("fp32", "matmul"), ("bf16", "matmul_bf16"))
+            for name, v in r[key].items()}
 
 
 def mean_seconds_per_pair(ns: list[int], per_pair_flops: list[float], rate: float,
@@ -91,19 +89,13 @@ def main(argv=None) -> None:
     rng = np.random.default_rng(args.seed)
 
     per_pair = [step_flops(model, n, args.batch, rng) / args.batch for n in ns]
-    cols = args.batch * 1000
-    rates = {
-        "fp32 128x128 @ 128x(B*1000)": mm_rate(128, 128, cols, torch.float32),
-        "fp32 1024^3": mm_rate(1024, 1024, 1024, torch.float32),
-        "bf16 128x128 @ 128x(B*1000)": mm_rate(128, 128, cols, torch.bfloat16),
-        "bf16 1024^3": mm_rate(1024, 1024, 1024, torch.bfloat16),
-    }
+    rates = mm_rates()
     print(f"one thread per process, {args.procs} process(es), batch {args.batch}")
-    print("\n| matrix product | GFLOP/s (one thread) |\n|---|---|")
+    print("\n| matrix product (M x K x N) | GFLOP/s (one thread) |\n|---|---|")
     for name, r in rates.items():
         print(f"| {name} | {r:,.1f} |")
-    best32 = max(rates["fp32 128x128 @ 128x(B*1000)"], rates["fp32 1024^3"])
-    best16 = max(rates["bf16 128x128 @ 128x(B*1000)"], rates["bf16 1024^3"])
+    best32 = max(v for k, v in rates.items() if k.startswith("fp32"))
+    best16 = max(v for k, v in rates.items() if k.startswith("bf16"))
     print("\n| N | counted GFLOP per pair (fwd+loss+bwd) | fp32 bound pairs/h | "
           "bf16 bound pairs/h |\n|---|---|---|---|")
     for n, f in zip(ns, per_pair):

@@ -46,6 +46,7 @@ def test_log_uniform_mean_of_linear_work(flops):
     assert s == pytest.approx(c * mean_n / (rate * 1e9), rel=0.01)
 
 
-def test_mm_rate_is_positive(flops):
-    r = flops.mm_rate(64, 64, 64, torch.float32, seconds=0.05)
-    assert math.isfinite(r) and r > 0
+def test_mm_rates_cover_both_precisions(flops):
+    r = flops.mm_rates(budget_s=0.05)
+    assert {k.split()[0] for k in r} == {"fp32", "bf16"} and len(r) == 6
+    assert all(math.isfinite(v) and v > 0 for v in r.values())
