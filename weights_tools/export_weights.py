@@ -51,11 +51,14 @@ def parse_config_settings(items: list[str]) -> dict:
 
 
 def export(checkpoint: Path, out: Path, log: Path | None = None, note: str = "",
-           use_ema: bool = False, config_settings: dict | None = None) -> dict:
+           use_ema: bool = False, config_settings: dict | None = None,
+           parent_log: Path | None = None) -> dict:
     """Write ``out`` from ``checkpoint`` (a ``best.pt`` / ``last.pt`` of weights_tools.train);
     ``use_ema``: the weight average a ``last.pt`` of a run with ``--ema`` carries;
     ``config_settings``: fields of the stored ``BCLNetConfig`` to change (parameter-free
-    ones such as ``irls_steps``; range-checked).
+    ones such as ``irls_steps``; range-checked); ``parent_log``: for a run begun from another
+    run's weights (``train --init-step``), that run's log, joined before ``log`` so that the
+    recorded wall time covers both (``weights_tools.model_card.join_logs``).
 
     Returns the metadata written.
     """
@@ -79,7 +82,8 @@ def export(checkpoint: Path, out: Path, log: Path | None = None, note: str = "",
         meta["validation"] = {k: float(v) for k, v in ckpt["val"].items()
                               if isinstance(v, (int, float))}
     if log is not None and log.exists():
-        rows = [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
+        from .model_card import read_log
+        rows = read_log(log, parent_log)
         train_rows = [r for r in rows if r.get("kind") == "train"]
         if train_rows:
             meta["samples_seen_at_step"] = int(meta["step"]) * int(
@@ -160,6 +164,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path,
                    default=Path("bclfilter/weights/bclnet_outdoor_synth_v2.pt"))
     p.add_argument("--log", type=Path, help="the run's log.jsonl (for samples and wall time)")
+    p.add_argument("--parent-log", type=Path,
+                   help="with --log of a run begun from another run's weights "
+                        "(train --init-step): that run's log.jsonl")
     p.add_argument("--note", default="")
     p.add_argument("--ema", action="store_true",
                    help="export the weight average of a last.pt trained with --ema")
@@ -184,7 +191,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.checkpoint is None:
         p.error("give a checkpoint to export, or --add-digest FILE")
     meta = export(args.checkpoint, args.out, args.log, args.note, use_ema=args.ema,
-                  config_settings=settings)
+                  config_settings=settings, parent_log=args.parent_log)
     print(json.dumps(meta, indent=2))
     return 0
 

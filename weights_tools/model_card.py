@@ -21,6 +21,7 @@ suite the targets judge (OLD against NEW).
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 from pathlib import Path
 
@@ -29,8 +30,36 @@ import torch
 from .evaluate_weights import compare
 
 
-def read_log(path: Path) -> list[dict]:
-    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+def read_log(path: Path, parent: Path | None = None) -> list[dict]:
+    """The rows of a run's ``log.jsonl``. With ``parent``: the log of a run begun from another
+    run's exported weights (``train --init-step S``, first row ``init``) joined to that run's
+    log (:func:`join_logs`), so that pairs, wall time and phases cover the file's whole
+    training."""
+    rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    if parent is None:
+        return rows
+    return join_logs(read_log(parent), rows)
+
+
+def join_logs(parent: list[dict], child: list[dict]) -> list[dict]:
+    """One record of a run continued from another run's weights at step S: ``parent``'s rows up
+    to step S (a parent that trained on past S, or resumed at S, leaves those rows out), then
+    ``child``'s, whose clock starts at 0, shifted by the parent's wall time at S. ``child``'s
+    first row must be its ``init`` row; it stays, and :func:`phases` starts a phase there.
+    Pairs need no shift: ``train --init-step`` counts them on the plan (8 x step)."""
+    if not child or child[0]["kind"] != "init":
+        raise ValueError(f"the continued run's log must begin with its 'init' row "
+                         f"(train --init-step); its first row is {child[:1]}")
+    step = child[0]["step"]
+    kept = list(itertools.takewhile(lambda r: r.get("step", 0) <= step, parent))
+    kept = [r for r in kept if not (r["kind"] == "resume" and r["step"] == step)]
+    trained = [r for r in kept if r["kind"] == "train"]
+    if not trained or trained[-1]["step"] != step:
+        raise ValueError(f"the parent log has no train row at the continued run's init step "
+                         f"{step} (its last one at or before it: "
+                         f"{trained[-1]['step'] if trained else None})")
+    offset = trained[-1]["time"]
+    return kept + [{**r, "time": r["time"] + offset} if "time" in r else r for r in child]
 
 
 def last_train_row(rows: list[dict], step: int) -> tuple[dict, float]:
@@ -50,7 +79,12 @@ def phases(rows: list[dict], upto: int) -> list[dict]:
         if r.get("step", 0) > upto:
             break
         if r["kind"] == "init":   # a phase begun from given weights (--init-step): its step
-            cur["start"] = r["step"]
+            if cur["train"]:      # in a joined log (join_logs): the parent's phases end here
+                out.append(cur)
+                cur = {"start": r["step"], "changed": {}, "train": [], "procs": 1,
+                       "restart": r.get("init")}
+            else:
+                cur["start"] = r["step"]
         elif r["kind"] == "resume":
             out.append(cur)
             changed = r.get("changed", {})
@@ -69,15 +103,16 @@ def phases(rows: list[dict], upto: int) -> list[dict]:
         pairs = t[-1]["pairs_seen"] - t[0]["pairs_seen"]
         result.append({"start": ph["start"], "end": t[-1]["step"], "changed": ph["changed"],
                        "threads": ph.get("threads"), "procs": ph["procs"],
+                       "restart": ph.get("restart"),
                        "pairs_per_hour": pairs / hours if hours > 0 else float("nan")})
     return result
 
 
 def section(weights: Path, log: Path, eval_old: Path, eval_new: Path,
-            hardware: str) -> str:
+            hardware: str, parent: Path | None = None) -> str:
     obj = torch.load(weights, map_location="cpu", weights_only=True)
     meta, config = obj["meta"], obj["config"]
-    rows = read_log(log)
+    rows = read_log(log, parent)
     step = int(meta["step"])
     at, wall_h = last_train_row(rows, step)
     params = sum(v.numel() for v in obj["model"].values() if v.is_floating_point())
@@ -105,6 +140,9 @@ def section(weights: Path, log: Path, eval_old: Path, eval_new: Path,
     for ph in runs:
         changed = ", ".join(f"`{k}` {a} -> {b}" for k, (a, b) in ph["changed"].items()) \
             or ("-" if ph["start"] == 0 else "none (resumed as it was)")
+        if ph.get("restart"):
+            changed = (f"restarted from `{ph['restart']}`, the weights of step "
+                       f"{ph['start']:,} (Adam and the weight average fresh)")
         threads = ("-" if ph.get("threads") is None else
                    f"{ph['procs']} processes x {ph['threads']}" if ph["procs"] > 1 else
                    f"{ph['threads']}") + " | "
@@ -155,7 +193,8 @@ def _met(flag: bool) -> str:
     return "**yes**" if flag else "no"
 
 
-def targets(v1_eval: Path, new_eval: Path, log: Path, step: int) -> str:
+def targets(v1_eval: Path, new_eval: Path, log: Path, step: int,
+            parent: Path | None = None) -> str:
     """Issue 10's target table, v1 against the file evaluated in ``new_eval``: the score targets
     from the two ``evaluate_weights`` summaries, throughput and pairs seen from the run's log
     up to ``step`` (the file's training step). Markdown."""
@@ -186,7 +225,7 @@ def targets(v1_eval: Path, new_eval: Path, log: Path, step: int) -> str:
         out.append("| not a target: Strecha gaps 5-6 plain NN, default / with cv2.KeyPoints | "
                    + " | ".join(" / ".join(f"{m(r, k):.1f}" for k in ks) for r in (a, b))
                    + " | - |")
-    rows = read_log(log)
+    rows = read_log(log, parent)
     at, hours = last_train_row(rows, step)
     pairs = at["pairs_seen"]
     best = max(phases(rows, step), key=lambda ph: ph["pairs_per_hour"])
@@ -216,20 +255,24 @@ METHOD_LABELS = {"network": "network only",
                  "default": "default path", "default-kp": "default, cv2.KeyPoints"}
 
 
-def suites(old_eval: Path, new_eval: Path, labels: tuple[str, str]) -> str:
-    """Markdown table ``suite | bucket | OLD | NEW`` of every row both summaries hold: mAP5 in %
-    with the median error in degrees in brackets."""
-    a, b = _rows(old_eval), _rows(new_eval)
+def suites(evals: list[Path], labels: list[str]) -> str:
+    """Markdown table ``suite | bucket | LABEL ...`` (one column per evaluation directory in
+    ``evals``, e.g. OLD and NEW) of every row all the summaries hold: mAP5 in % with the median
+    error in degrees in brackets."""
+    if len(evals) != len(labels):
+        raise ValueError(f"one label per evaluation: {len(evals)} directories, "
+                         f"{len(labels)} labels")
+    summaries = [_rows(e) for e in evals]
     cell = lambda r, k: f"{r[k]['mAP5']:.1f} ({r[k]['median']:.2f})"  # noqa: E731
-    out = [f"| suite | bucket | {labels[0]} | {labels[1]} |", "|---|---|---|---|"]
+    out = ["| suite | bucket | " + " | ".join(labels) + " |", "|---|---|" + "---|" * len(labels)]
     groups = [(t, [(n, f"{pre} {n}") for n in names]) for t, pre, names in SUITE_GROUPS]
     groups += [(t, [(METHOD_LABELS[m], f"{stem} {m}") for m in METHOD_LABELS])
                for t, stem in STRECHA_GROUPS]
     for title, entries in groups:
-        entries = [(n, k) for n, k in entries if k in a and k in b]
+        entries = [(n, k) for n, k in entries if all(k in r for r in summaries)]
         for i, (name, key) in enumerate(entries):
-            out.append(f"| {title if i == 0 else ''} | {name} | {cell(a, key)} | "
-                       f"{cell(b, key)} |")
+            out.append(f"| {title if i == 0 else ''} | {name} | "
+                       + " | ".join(cell(r, key) for r in summaries) + " |")
     return "\n".join(out) + "\n"
 
 
@@ -238,6 +281,9 @@ def main(argv=None) -> int:
                                  description=__doc__.splitlines()[0])
     ap.add_argument("weights", type=Path)
     ap.add_argument("--log", type=Path, required=True, help="the run's log.jsonl")
+    ap.add_argument("--parent-log", type=Path,
+                    help="for a run begun from another run's weights (train --init-step): "
+                         "that run's log.jsonl, joined before --log")
     ap.add_argument("--eval", nargs=2, type=Path, required=True, metavar=("OLD", "NEW"),
                     help="evaluate_weights output directories of the previous default and "
                          "of this file")
@@ -249,16 +295,19 @@ def main(argv=None) -> int:
                          "table, or the side-by-side table of the suites")
     ap.add_argument("--v1", type=Path, help="evaluation directory of v1 for --table targets "
                                             "(default: OLD)")
-    ap.add_argument("--labels", nargs=2, default=("v1", "v2"), metavar=("OLD", "NEW"),
-                    help="column titles of --table suites")
+    ap.add_argument("--columns", nargs="+", type=Path, metavar="DIR",
+                    help="the columns of --table suites, if not OLD and NEW (e.g. v1, the "
+                         "previous default and this file)")
+    ap.add_argument("--labels", nargs="+", default=["v1", "v2"], metavar="LABEL",
+                    help="column titles of --table suites, one per column")
     args = ap.parse_args(argv)
     if args.table == "targets":
         step = int(torch.load(args.weights, map_location="cpu", weights_only=True)["meta"]["step"])
-        text = targets(args.v1 or args.eval[0], args.eval[1], args.log, step)
+        text = targets(args.v1 or args.eval[0], args.eval[1], args.log, step, args.parent_log)
     elif args.table == "suites":
-        text = suites(*args.eval, tuple(args.labels))
+        text = suites(args.columns or args.eval, args.labels)
     else:
-        text = section(args.weights, args.log, *args.eval, args.hardware)
+        text = section(args.weights, args.log, *args.eval, args.hardware, args.parent_log)
     if args.out:
         args.out.write_text(text)
     else:

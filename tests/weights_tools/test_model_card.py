@@ -1,5 +1,6 @@
 import json
 
+import pytest
 import torch
 
 from bclfilter import BCLNet, BCLNetConfig
@@ -140,9 +141,68 @@ def test_suites_table_has_a_row_per_shared_summary_row(tmp_path):
     from weights_tools.model_card import suites
     a = _summary_dir(tmp_path / "a", lambda k: 10.0)
     b = _summary_dir(tmp_path / "b", lambda k: 20.0)
-    text = suites(a, b, ("old", "new"))
+    text = suites([a, b], ["old", "new"])
     assert text.splitlines()[0] == "| suite | bucket | old | new |"
     assert "| synthetic-v1, default path | 5% | 10.0 (0.20) | 20.0 (0.20) |" in text
     assert "|  | 10% | 10.0 (0.20) | 20.0 (0.20) |" in text
     assert "| Strecha 1024 px, gaps 2-4, plain NN (60) | network only | 10.0 (0.20) |" in text
     assert "gaps 5-6" not in text                 # rows neither summary holds are left out
+    c = _summary_dir(tmp_path / "c", lambda k: 30.0)
+    three = suites([a, b, c], ["v1", "old", "new"])
+    assert three.splitlines()[:2] == ["| suite | bucket | v1 | old | new |", "|---|---|---|---|---|"]
+    assert "|  | 10% | 10.0 (0.20) | 20.0 (0.20) | 30.0 (0.20) |" in three
+    with pytest.raises(ValueError, match="one label per evaluation"):
+        suites([a, b, c], ["old", "new"])
+
+
+def _val(step, score):
+    return {"kind": "val", "step": step, "mAP5": score, "f1": 0.8,
+            "rendered-v1:48/mAP5": score, "images:strecha-mini/mAP5": score}
+
+
+def test_a_run_continued_from_exported_weights_joins_its_parent_log(tmp_path):
+    from weights_tools.model_card import join_logs, read_log, targets
+    parent = [{"kind": "train", "step": 10, "time": 100.0, "pairs_seen": 80},
+              {"kind": "train", "step": 20, "time": 200.0, "pairs_seen": 160},
+              _val(20, 0.1),
+              {"kind": "resume", "step": 20, "changed": {"iters": [20, 40]}},  # the lost run's
+              {"kind": "train", "step": 30, "time": 300.0, "pairs_seen": 240},  # rows past 20
+              _val(30, 0.9)]
+    child = [{"kind": "init", "step": 20, "time": 0.0, "init": "v2.pt"},
+             {"kind": "train", "step": 30, "time": 50.0, "pairs_seen": 240},
+             {"kind": "train", "step": 40, "time": 100.0, "pairs_seen": 320}]
+    rows = join_logs(parent, child)
+    assert [(r["kind"], r["step"]) for r in rows] == [
+        ("train", 10), ("train", 20), ("val", 20), ("init", 20), ("train", 30), ("train", 40)]
+    assert [r["time"] for r in rows if r["kind"] == "train"] == [100.0, 200.0, 250.0, 300.0]
+    ph = phases(rows, upto=40)
+    assert [(p["start"], p["end"], p["restart"]) for p in ph] == [(0, 20, None),
+                                                                  (20, 40, "v2.pt")]
+    assert ph[1]["pairs_per_hour"] == 80 * 72.0       # 80 pairs in 50 s
+    with pytest.raises(ValueError, match="'init' row"):
+        join_logs(parent, child[1:])
+    with pytest.raises(ValueError, match="no train row at .* init step 25"):
+        join_logs(parent, [{**child[0], "step": 25}] + child[1:])
+    # the card and the target table count the whole lineage: 320 pairs in 300 s
+    (tmp_path / "parent.jsonl").write_text("\n".join(json.dumps(r) for r in parent) + "\n")
+    (tmp_path / "child.jsonl").write_text("\n".join(json.dumps(r) for r in child) + "\n")
+    assert read_log(tmp_path / "child.jsonl", tmp_path / "parent.jsonl") == rows
+    v1 = _summary_dir(tmp_path / "v1", lambda k: 50.0)
+    new = _summary_dir(tmp_path / "new", lambda k: 99.0)
+    text = targets(v1, new, tmp_path / "child.jsonl", 40, tmp_path / "parent.jsonl")
+    assert "| 3,840 over the run; fastest phase (steps 20-40) 5,760 |" in text
+    assert "| training pairs seen >= 250,000 | 12,800 | 320 | no |" in text
+    model = BCLNet(BCLNetConfig(eight_point="conditioned"))
+    state = {k: v.half() if v.is_floating_point() else v for k, v in model.state_dict().items()}
+    w = tmp_path / "w.pt"
+    torch.save({"model": state, "config": model.config.to_dict(),
+                "meta": {"step": 40, "weights": "ema", "sha256": state_digest(state)}}, w)
+    _eval_dir(tmp_path / "old", 98.3)
+    _eval_dir(tmp_path / "new_full", 100.0)
+    card = section(w, tmp_path / "child.jsonl", tmp_path / "old", tmp_path / "new_full", "box",
+                   tmp_path / "parent.jsonl")
+    assert "0.1 h of training" in card and "3,840 pairs/h over the run" in card
+    assert ("| 20-40 | restarted from `v2.pt`, the weights of step 20 (Adam and the weight "
+            "average fresh) | 5,760 |") in card
+    assert "| 20 | 10.0 | 10.0 | 10.0 | 0.800 | raw |" in card    # the parent's val at 20 only
+    assert "| 30 | 90.0" not in card
