@@ -11,6 +11,7 @@ import torch
 import bclfilter
 from bclfilter.data.synthetic import SyntheticConfig, generate_pairs
 from bclfilter.export import OUTPUT_NAMES, export_model, load_exported
+from bclfilter.geometry import sampson_distance
 
 NS = (300, 1500)
 
@@ -89,9 +90,16 @@ def _check_against_eager(exported, model, scenes):
             # the same decisions as the eager model, a fallback included (whether one happens
             # on these generated pairs depends on the shipped weights, not on the export)
             assert info["fallback"] == info0["fallback"], (n, refine, info0["fallback"])
-            if refine is None:  # points at the 1e-4 residual threshold flip with the
-                # rounding above: 9 of 1500 with the v2 weights (0.994), fewer with v1
-                assert (m0 == m1).mean() >= 0.99, (n, (m0 != m1).sum())
+            if refine is None:  # the rounding above moves the network's E a little (0.19
+                # degrees at N = 1500 with the step-31,300 v2 weights), and points at the 1 px
+                # threshold flip: 34 of 1500 there (4 with the step-14,200 file, whose E had
+                # fewer points near it), all 0.8-1.2 px from the eager E. So: only points near
+                # the threshold may flip, and few of them.
+                flipped = (m0 != m1).ravel()
+                assert flipped.mean() <= 0.05, (n, flipped.sum())
+                d2 = sampson_distance(x.double(), torch.from_numpy(E0)[None])[0].numpy()
+                d_px = np.sqrt(d2) * p.K1[0, 0]    # squared Sampson distance, normalised
+                assert np.all((d_px[flipped] > 0.5) & (d_px[flipped] < 2.0)), d_px[flipped]
             else:
                 np.testing.assert_array_equal(m0, m1)
 

@@ -141,8 +141,8 @@ def section(weights: Path, log: Path, eval_old: Path, eval_new: Path,
         changed = ", ".join(f"`{k}` {a} -> {b}" for k, (a, b) in ph["changed"].items()) \
             or ("-" if ph["start"] == 0 else "none (resumed as it was)")
         if ph.get("restart"):
-            changed = (f"restarted from `{ph['restart']}`, the weights of step "
-                       f"{ph['start']:,} (Adam and the weight average fresh)")
+            changed = (f"restarted from the weights of step {ph['start']:,} (`{ph['restart']}` "
+                       f"at the time; Adam and the weight average fresh)")
         threads = ("-" if ph.get("threads") is None else
                    f"{ph['procs']} processes x {ph['threads']}" if ph["procs"] > 1 else
                    f"{ph['threads']}") + " | "

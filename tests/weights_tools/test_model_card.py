@@ -202,7 +202,7 @@ def test_a_run_continued_from_exported_weights_joins_its_parent_log(tmp_path):
     card = section(w, tmp_path / "child.jsonl", tmp_path / "old", tmp_path / "new_full", "box",
                    tmp_path / "parent.jsonl")
     assert "0.1 h of training" in card and "3,840 pairs/h over the run" in card
-    assert ("| 20-40 | restarted from `v2.pt`, the weights of step 20 (Adam and the weight "
-            "average fresh) | 5,760 |") in card
+    assert ("| 20-40 | restarted from the weights of step 20 (`v2.pt` at the time; Adam and "
+            "the weight average fresh) | 5,760 |") in card
     assert "| 20 | 10.0 | 10.0 | 10.0 | 0.800 | raw |" in card    # the parent's val at 20 only
     assert "| 30 | 90.0" not in card
