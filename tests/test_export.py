@@ -97,8 +97,9 @@ def _check_against_eager(exported, model, scenes):
                 # the threshold may flip, and few of them.
                 flipped = (m0 != m1).ravel()
                 assert flipped.mean() <= 0.05, (n, flipped.sum())
+                # squared Sampson distance in normalised units, then pixels via the focal
                 d2 = sampson_distance(x.double(), torch.from_numpy(E0)[None])[0].numpy()
-                d_px = np.sqrt(d2) * p.K1[0, 0]    # squared Sampson distance, normalised
+                d_px = np.sqrt(d2) * p.K1[0, 0]
                 assert np.all((d_px[flipped] > 0.5) & (d_px[flipped] < 2.0)), d_px[flipped]
             else:
                 np.testing.assert_array_equal(m0, m1)

@@ -13,6 +13,10 @@ validation), and two ``weights_tools.evaluate_weights`` output directories (the 
 default and this file, measured with the same code: the side-by-side table and the rule of
 issue 10). Prints markdown to stdout (``--out`` writes it to a file).
 
+A run begun from another run's weights (``train --init-step``, e.g. the v2 run's
+``restart_14200`` branch) gives ``--parent-log`` the first run's log too, so that the card
+counts the file's whole training (:func:`join_logs`).
+
 ``--table targets`` prints issue 10's target table instead (v1, from ``--v1``, default the OLD
 evaluation, against this file), ``--table suites`` the README's side-by-side table of every
 suite the targets judge (OLD against NEW).
