@@ -1,16 +1,24 @@
-"""bclfilter: BCLNet (Miao et al., AAAI 2024) as an OpenCV-style correspondence filter."""
+"""bclfilter: BCLNet (Miao et al., AAAI 2024) as an OpenCV-style correspondence filter.
 
-from .api import BCLFilter, filter_matches, find_essential_bcl, intrinsics_from_image_size
-from .model import BCLNet, BCLNetConfig, BCLNetOutput
-from .weights import WeightsError, load_model
-from .api import BCLFilterWarning  # noqa: E402,I001
-from .export import ExportedBCLNet, export_model, load_exported
-from .pose import estimate_relative_pose
-from .torch_api import find_essential_torch
+The public API, all of it importable from here:
 
-__version__ = "0.1.0"
+- ``find_essential_bcl``: a drop-in for ``cv2.findEssentialMat`` (same calls, same returns);
+- ``filter_matches`` / ``BCLFilter``: keypoints and matches in, inlier matches and E out;
+- ``find_essential_torch``: batched tensors in and out, on the model's device;
+- ``estimate_relative_pose``: PoseLib-style ``(pose, info)``;
+- ``load_model``, ``BCLNet``, ``BCLNetConfig``: the network and its weights.
 
-__all__ = ["BCLNet", "BCLNetConfig", "BCLNetOutput", "WeightsError", "__version__", "load_model",
-           "BCLFilter", "filter_matches", "find_essential_bcl", "intrinsics_from_image_size"]
-__all__ += ["BCLFilterWarning", "ExportedBCLNet", "estimate_relative_pose", "export_model",
-            "find_essential_torch", "load_exported"]
+Export to ONNX / TorchScript lives in ``bclfilter.export``, COLMAP in ``bclfilter.colmap``,
+evaluation in ``bclfilter.bench``.
+"""
+
+from bclfilter.api import (BCLFilter, BCLFilterWarning, estimate_relative_pose, filter_matches,
+                           find_essential_bcl, find_essential_torch, intrinsics_from_image_size)
+from bclfilter.model import BCLNet, BCLNetConfig, BCLNetOutput
+from bclfilter.weights import WeightsError, load_model
+
+__version__ = "0.2.0"
+
+__all__ = ["BCLFilter", "BCLFilterWarning", "BCLNet", "BCLNetConfig", "BCLNetOutput",
+           "WeightsError", "estimate_relative_pose", "filter_matches", "find_essential_bcl",
+           "find_essential_torch", "intrinsics_from_image_size", "load_model"]

@@ -3,7 +3,7 @@
     bclfilter demo                 BCLNet (+ refinement) vs cv2 USAC_MAGSAC on the bundled leuven
                                    pair (SIFT, nearest-neighbour matches); writes demo.png
     bclfilter match IMG1 IMG2      filter the matches of two images; JSON to stdout or --json
-    bclfilter bench ...            the benchmark (bclfilter.bench)
+    bclfilter bench ...            the benchmark (bclfilter.bench.runner)
     bclfilter bench --speed ...    the speed benchmark (benchmarks/speed.py, source checkout)
     bclfilter export --format onnx|torchscript --out FILE   export the network (bclfilter.export)
 
@@ -48,8 +48,8 @@ def _make_filter(args):
     """A BCLFilter per --weights / --random-weights, and a label for tables."""
     import torch
 
-    from .api import BCLFilter
-    from .model import BCLNet, BCLNetConfig
+    from bclfilter.api.core import BCLFilter
+    from bclfilter.model import BCLNet, BCLNetConfig
 
     refine = None if args.refine == "none" else args.refine
     if args.random_weights:
@@ -118,15 +118,12 @@ def _read_image(path):
 
 
 def _sampson_px(E, p1, p2, K1, K2):
-    """Sampson distances in pixels (``sqrt`` of the normalised squared distance times f)."""
-    import torch
+    """Sampson distances in pixels (``sqrt`` of the normalized squared distance times f)."""
+    from bclfilter.api.checks import mean_focal, normalize_pixels
+    from bclfilter.pipeline.acceptance import sampson_squared
 
-    from .api import _mean_focal, _normalise
-    from .geometry import sampson_distance
-
-    x = np.concatenate([_normalise(p1, K1, None), _normalise(p2, K2, None)], axis=1)
-    d = sampson_distance(torch.from_numpy(x)[None], torch.from_numpy(np.asarray(E, float))[None])
-    return np.sqrt(d[0].numpy()) * _mean_focal(K1, K2)
+    d = sampson_squared(E, normalize_pixels(p1, K1, None), normalize_pixels(p2, K2, None))
+    return np.sqrt(d) * mean_focal(K1, K2)
 
 
 def _pose(E, p1, p2, K, mask):
@@ -149,8 +146,8 @@ def _demo(args: argparse.Namespace) -> int:
     import cv2
     import torch
 
-    from .api import BCLFilterWarning
-    from .geometry import rotation_error_deg, translation_error_deg
+    from bclfilter.api.core import BCLFilterWarning
+    from bclfilter.geometry import rotation_error_deg, translation_error_deg
 
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -206,7 +203,7 @@ def _demo(args: argparse.Namespace) -> int:
           f"fallback: {info['fallback'] or 'none'}; timings (ms) "
           + ", ".join(f"{k} {v:.0f}" for k, v in info["timings"].items()))
     if args.out:
-        from .viz import draw_comparison
+        from bclfilter.viz import draw_comparison
 
         try:
             draw_comparison(img1, img2, p1, p2, {label: m_b, "cv2 USAC_MAGSAC": m_c},
@@ -239,10 +236,10 @@ def _load_K_dist(path: str, name: str):
         raise SystemExit(f"bclfilter: {name} file {path} must hold a 3x3 matrix (9 numbers), "
                          f"optionally followed by 4, 5, 8, 12 or 14 distortion coefficients; "
                          f"got {vals.size} numbers")
-    from .api import _camera
+    from bclfilter.api.checks import camera_matrix
 
     try:
-        K = _camera(name, vals[:9].reshape(3, 3))
+        K = camera_matrix(name, vals[:9].reshape(3, 3))
     except ValueError as exc:
         raise SystemExit(f"bclfilter: {name} file {path}: {exc}") from None
     return K, (vals[9:] if vals.size > 9 else None)
@@ -265,7 +262,7 @@ def _distortion(args, d1_file, d2_file):
 
 
 def _intrinsics(args, img1, img2):
-    from .api import intrinsics_from_image_size
+    from bclfilter.api.core import intrinsics_from_image_size
 
     if args.K2 and not args.K:
         raise SystemExit("bclfilter: --K2 needs --K (the first camera) too")
@@ -296,7 +293,7 @@ def _npz_matches(path: str):
         raise SystemExit(f"bclfilter: cannot read {path} as an npz file: "
                          f"{type(exc).__name__}: {exc}") from None
     if {"keypoints0", "keypoints1"} <= keys:  # LightGlue / SuperGlue / hloc names
-        from .inputs import split_matcher_output
+        from bclfilter.api.inputs import split_matcher_output
 
         pred = {k: data[k] for k in keys}
         if not {"matches0", "matches"} & keys:
@@ -334,8 +331,8 @@ def _npz_matches(path: str):
 
 def _check_args(args: argparse.Namespace) -> None:
     """Every flag value in range and every output path writable, before any work."""
-    from . import _checks
-    from .devices import resolve_device
+    from bclfilter.api import checks as _checks
+    from bclfilter.devices import resolve_device
 
     def positive(flag, v, *, whole=False, top=math.inf):
         if v is None:
@@ -390,7 +387,7 @@ def _match(args: argparse.Namespace) -> int:
 
     import torch
 
-    from .api import BCLFilterWarning
+    from bclfilter.api.core import BCLFilterWarning
 
     _check_args(args)
     if args.threads:
@@ -445,7 +442,7 @@ def _match(args: argparse.Namespace) -> int:
     else:
         print(text)
     if args.viz:
-        from .viz import draw_matches
+        from bclfilter.viz import draw_matches
 
         draw_matches(img1, img2, kp1[idx[:, 0]], kp2[idx[:, 1]], info["mask"],
                      title=result["method"], out=args.viz)
@@ -459,19 +456,10 @@ def _match(args: argparse.Namespace) -> int:
 
 
 def _speed(argv: list[str]) -> int:
-    """``bclfilter bench --speed ...``: the speed benchmark ``benchmarks/speed.py`` of a source
-    checkout (it is not part of the installed package: it times the reference formulation too,
-    which only developers need)."""
-    import runpy
-    from pathlib import Path
+    """``bclfilter bench --speed ...``: the speed benchmark (``bclfilter.bench.speed``)."""
+    from .bench import speed
 
-    script = Path(__file__).resolve().parents[1] / "benchmarks" / "speed.py"
-    if not script.is_file():
-        _say(f"bclfilter bench --speed: {script} not found; the speed benchmark runs from a "
-             "source checkout of bclfilter (python benchmarks/speed.py --help)")
-        return 2
-    module = runpy.run_path(str(script), run_name="bclfilter_speed")
-    return int(module["main"](argv) or 0)
+    return int(speed.main(argv) or 0)
 
 
 def _bench(argv: list[str]) -> int:
@@ -480,11 +468,11 @@ def _bench(argv: list[str]) -> int:
     import importlib
 
     try:
-        bench = importlib.import_module(f"{__package__}.bench")
+        bench = importlib.import_module(f"{__package__}.bench.runner")
     except ModuleNotFoundError as exc:
-        if exc.name != f"{__package__}.bench":
+        if exc.name not in (f"{__package__}.bench", f"{__package__}.bench.runner"):
             raise
-        _say("bclfilter bench: the benchmark module (bclfilter/bench.py) is not part of this "
+        _say("bclfilter bench: the benchmark package (bclfilter.bench) is not part of this "
              "install")
         return 2
     parser = argparse.ArgumentParser(prog="bclfilter bench",
@@ -503,7 +491,7 @@ def _network_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--refine", choices=_REFINE_CHOICES, default="poselib",
                    help="robust estimator after the network (default: poselib, the library's "
                         "default path; 'none': network only)")
-    p.add_argument("--weights", help="BCLNet weights file or shipped name (v1, v2; default: the "
+    p.add_argument("--weights", help="BCLNet weights file or shipped name (v2; default: the "
                                      "shipped default / $BCLFILTER_WEIGHTS)")
     p.add_argument("--random-weights", action="store_true",
                    help="run the UNTRAINED network (seeded by --seed), clearly labelled")
@@ -557,7 +545,7 @@ def build_parser() -> argparse.ArgumentParser:
     match.set_defaults(func=_match)
 
     sub.add_parser("bench", add_help=False,
-                   help="benchmark (bclfilter.bench); 'bclfilter bench --help' for its options")
+                   help="benchmark (bclfilter.bench.runner); 'bclfilter bench --help' for its options")
 
     exp = sub.add_parser("export", help="write the network as ONNX or TorchScript "
                                         "(dynamic N and B; bclfilter.export)")
@@ -585,14 +573,14 @@ def _user_error(exc: BaseException) -> int:
 
 
 def _version() -> str:
-    from . import __version__
+    from bclfilter import __version__
 
     return __version__
 
 
 def _export(args: argparse.Namespace) -> int:
-    from .export import export_model
-    from .weights import WeightsError, load_model
+    from bclfilter.export import export_model
+    from bclfilter.weights import WeightsError, load_model
 
     try:
         model = load_model(args.weights) if args.weights else load_model()
@@ -614,7 +602,7 @@ def main(argv: list[str] | None = None) -> int:
         if argv and argv[0] == "bench":
             return _bench(argv[1:])
         if argv and argv[0] == "colmap":  # SfM (bclfilter.colmap, needs the colmap extra)
-            from .colmap.cli import main as colmap_main
+            from bclfilter.colmap.cli import main as colmap_main
             return colmap_main(argv[1:])
         args = build_parser().parse_args(argv)
         if args.func is _demo:

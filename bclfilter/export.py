@@ -10,7 +10,7 @@ The exported graph is the network up to, and not including, the weighted eight-p
 few 9 x 9 products cheaper to run outside. So the graph ends with exactly what the eight-point
 consumes:
 
-* input ``x``: ``(B, N, 4)`` float32 correspondences ``[x1 y1 x2 y2]`` normalised by the
+* input ``x``: ``(B, N, 4)`` float32 correspondences ``[x1 y1 x2 y2]`` normalized by the
   intrinsics, ``B >= 1``, ``N >= 32`` (both dynamic);
 * output ``kept``: ``(B, N2)`` int64 indices INTO THE INPUT of the ``N2`` points the network
   keeps (``config.kept_sizes(N)[1]``: ``floor(floor(N * ratio) * ratio)``, or more of a small
@@ -45,8 +45,8 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from .model import BCLNet, BCLNetOutput
-from .model.bclnet import eight_point_and_verify
+from bclfilter.model import BCLNet, BCLNetOutput
+from bclfilter.model.bclnet import eight_point_and_verify
 
 __all__ = ["FORMATS", "INPUT_NAMES", "OUTPUT_NAMES", "ExportedBCLNet", "export_model",
            "load_exported"]
@@ -157,7 +157,7 @@ def export_model(out: str | os.PathLike, *, format: str = "onnx", model: BCLNet 
     Raises:
         ValueError: unknown format / precision, an opset below 17, ``example_n < 32``.
     """
-    from .weights import load_model
+    from bclfilter.weights import load_model
 
     if format not in FORMATS:
         raise ValueError(f"format must be one of {FORMATS}, got {format!r}")
@@ -210,7 +210,7 @@ def _export_onnx(graph: nn.Module, x: torch.Tensor, out: Path, opset: int, meta:
 
 
 class ExportedBCLNet:
-    """An exported BCLNet file behind the interface the pipeline uses (``bclfilter.api``,
+    """An exported BCLNet file behind the interface the pipeline uses (``bclfilter.api.core``,
     ``find_essential_torch``): ``model(x (B, N, 4))`` -> ``BCLNetOutput`` (``E_hat``,
     ``residuals``, ``scores``, ``kept``, ``eight_point_weights``; ``logits`` empty; no
     gradients). The eight-point and the verification run in torch on CPU, in float64.
@@ -224,7 +224,7 @@ class ExportedBCLNet:
     training = False
 
     def __init__(self, path: str | os.PathLike):
-        from .model import BCLNetConfig
+        from bclfilter.model import BCLNetConfig
 
         self.path = Path(path)
         if not self.path.is_file():

@@ -1,8 +1,8 @@
-"""Two-view geometry used by BCLNet: normalisation, weighted eight-point, epipolar errors, pose.
+"""Two-view geometry used by BCLNet: normalization, weighted eight-point, epipolar errors, pose.
 
 Shape notation, used in every docstring here: ``B`` pairs, ``N`` correspondences, ``M`` virtual
 correspondences; ``*`` stands for any number (also zero) of leading batch dims. A correspondence
-is a row ``[x1 y1 x2 y2]`` of normalised camera coordinates (``K^-1`` applied) and the epipolar
+is a row ``[x1 y1 x2 y2]`` of normalized camera coordinates (``K^-1`` applied) and the epipolar
 convention is ``x2^T E x1 = 0`` with ``E = [t]x R`` for the motion ``X2 = R X1 + t``.
 
 The torch functions work on any device, in float32 and float64, batched, and are differentiable
@@ -24,6 +24,7 @@ from kornia.geometry.epipolar import cross_product_matrix, sampson_epipolar_dist
 
 __all__ = [
     "essential_from_pose",
+    "essential_projection",
     "normalize_correspondences",
     "normalize_keypoints",
     "pose_error_deg",
@@ -95,12 +96,12 @@ def _back(x: torch.Tensor, as_numpy: bool) -> ArrayLike:
 
 
 # ----------------------------------------------------------------------------------------------
-# normalisation
+# normalization
 # ----------------------------------------------------------------------------------------------
 
 
 def normalize_keypoints(kp: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
-    """Pixel coordinates to normalised camera coordinates with a general (skewed) ``K``.
+    """Pixel coordinates to normalized camera coordinates with a general (skewed) ``K``.
 
     Returns the first two entries of ``K^-1 [u v 1]^T`` (no division by the third one, which is
     1 for the usual ``K`` with last row ``[0 0 1]``).
@@ -110,7 +111,7 @@ def normalize_keypoints(kp: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
         K: ``(*, 3, 3)`` intrinsics; leading dims broadcast with those of ``kp``.
 
     Returns:
-        ``(*, N, 2)`` normalised coordinates ``[x y]``.
+        ``(*, N, 2)`` normalized coordinates ``[x y]``.
 
     Raises:
         ValueError: on a wrong shape, or if ``K`` is singular.
@@ -133,7 +134,7 @@ def normalize_keypoints(kp: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
 def normalize_correspondences(
     kp1: torch.Tensor, kp2: torch.Tensor, K1: torch.Tensor, K2: torch.Tensor
 ) -> torch.Tensor:
-    """Normalise matched pixel coordinates of two (possibly different) cameras.
+    """Normalize matched pixel coordinates of two (possibly different) cameras.
 
     Args:
         kp1: ``(*, N, 2)`` pixel coordinates in image 1.
@@ -187,14 +188,14 @@ def weighted_eight_point(x: torch.Tensor, weights: torch.Tensor, *,
     Design-matrix rows ``[x2*x1, x2*y1, x2, y2*x1, y2*y1, y2, x1, y1, 1]``;
     ``M = X^T diag(w) X``; ``E`` is the eigenvector of ``M`` for its smallest eigenvalue
     (batched ``torch.linalg.eigh`` on the input's device), reshaped row-major and divided by its
-    Frobenius norm. No rank-2 projection and no weight normalisation; the sign is arbitrary.
+    Frobenius norm. No rank-2 projection and no weight normalization; the sign is arbitrary.
     Differentiable where the two smallest eigenvalues of ``M`` are distinct.
 
     Args:
-        x: ``(B, N, 4)`` normalised correspondences ``[x1 y1 x2 y2]``.
+        x: ``(B, N, 4)`` normalized correspondences ``[x1 y1 x2 y2]``.
         weights: ``(B, N)`` weights, used as given.
         conditioned: first move each image's points to their weighted centroid and scale them
-            to a weighted mean distance of sqrt(2) (Hartley's normalisation, with the eight-point
+            to a weighted mean distance of sqrt(2) (Hartley's normalization, with the eight-point
             weights), solve there, and map E back (``E = T2^T E' T1``). Not in the official
             network; it lowers the design matrix's condition number about tenfold on real
             pairs (docs/failure_analysis.md, section 4). ``False`` is the official formulation.
@@ -257,9 +258,9 @@ def reweighted_eight_point(x: torch.Tensor, weights: torch.Tensor, thresholds, *
     nor OpenCV has a weighted eight-point with per-point weights.
 
     Args:
-        x: ``(B, N, 4)`` normalised correspondences ``[x1 y1 x2 y2]``.
+        x: ``(B, N, 4)`` normalized correspondences ``[x1 y1 x2 y2]``.
         weights: ``(B, N)`` weights, used as given.
-        thresholds: the re-solves' thresholds (normalised units, squared distances); empty
+        thresholds: the re-solves' thresholds (normalized units, squared distances); empty
             gives ``weighted_eight_point`` unchanged.
         conditioned: as in :func:`weighted_eight_point`.
         start: ``(B, 3, 3)`` the first solve, where the caller has it already (it must be
@@ -284,7 +285,7 @@ def symmetric_epipolar_distance(
     + 1 / ((E^T x2)_0^2 + (E^T x2)_1^2 + eps))`` with homogeneous ``x1 = [x1 y1 1]``.
 
     Args:
-        x: ``(B, N, 4)`` normalised correspondences ``[x1 y1 x2 y2]``.
+        x: ``(B, N, 4)`` normalized correspondences ``[x1 y1 x2 y2]``.
         E: ``(B, 3, 3)`` essential (or fundamental) matrices.
         eps: added to both denominators (official value ``1e-15``).
 
@@ -312,7 +313,7 @@ def sampson_distance(x: torch.Tensor, E: torch.Tensor) -> torch.Tensor:
     """Squared Sampson distance (kornia's ``sampson_epipolar_distance``).
 
     Args:
-        x: ``(B, N, 4)`` normalised correspondences ``[x1 y1 x2 y2]``.
+        x: ``(B, N, 4)`` normalized correspondences ``[x1 y1 x2 y2]``.
         E: ``(B, 3, 3)`` essential (or fundamental) matrices.
 
     Returns:
@@ -325,7 +326,7 @@ def sampson_distance(x: torch.Tensor, E: torch.Tensor) -> torch.Tensor:
     return sampson_epipolar_distance(x[..., :2], x[..., 2:], E, squared=True)
 
 
-def essential_from_pose(R: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+def essential_from_pose(R: ArrayLike, t: ArrayLike) -> ArrayLike:
     """Essential matrix ``E = [t]x R`` of the relative motion ``X2 = R X1 + t``.
 
     Args:
@@ -333,8 +334,10 @@ def essential_from_pose(R: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
         t: ``(*, 3)`` or ``(*, 3, 1)`` translations; leading dims broadcast with those of ``R``.
 
     Returns:
-        ``(*, 3, 3)`` essential matrices (not normalised: ``||E||_F = sqrt(2) |t|``).
+        ``(*, 3, 3)`` essential matrices (not normalized: ``||E||_F = sqrt(2) |t|``); numpy
+        when both inputs are numpy.
     """
+    R, t, as_numpy = _to_torch_pair(R, t)
     if R.ndim < 2 or tuple(R.shape[-2:]) != (3, 3):
         raise ValueError(_shape_msg("R", "(*, 3, 3)", R.shape))
     if not _t_shape_ok(t):
@@ -349,7 +352,26 @@ def essential_from_pose(R: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
         ) from None
     # kornia's essential_from_Rt wants two absolute camera poses; for a relative pose
     # cross_product_matrix(t) @ R is the same thing.
-    return cross_product_matrix(tv) @ R
+    return _back(cross_product_matrix(tv) @ R, as_numpy)
+
+
+def essential_projection(E: ArrayLike) -> ArrayLike:
+    """Nearest essential matrix in Frobenius norm, scaled to unit norm: singular values
+    ``(1, 1, 0) / sqrt(2)``, so ``cv2.recoverPose`` and ``decomposeEssentialMat`` accept it.
+
+    Args:
+        E: ``(*, 3, 3)`` any matrices (e.g. eight-point estimates); torch stays
+            differentiable, numpy comes back as float64 numpy.
+    Returns:
+        ``(*, 3, 3)``.
+    """
+    as_numpy = not isinstance(E, torch.Tensor)
+    E = torch.as_tensor(np.asarray(E, dtype=np.float64)) if as_numpy else E
+    if E.ndim < 2 or tuple(E.shape[-2:]) != (3, 3):
+        raise ValueError(_shape_msg("E", "(*, 3, 3)", E.shape))
+    U, _, Vh = torch.linalg.svd(E)
+    s = torch.tensor([1.0, 1.0, 0.0], dtype=E.dtype, device=E.device)
+    return _back((U * s[..., None, :]) @ Vh / math.sqrt(2.0), as_numpy)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -445,8 +467,8 @@ def recover_pose(
 
     Args:
         E: ``(3, 3)`` essential matrix with ``x2^T E x1 = 0``.
-        x1: ``(N, 2)`` NORMALISED coordinates in image 1.
-        x2: ``(N, 2)`` NORMALISED coordinates in image 2.
+        x1: ``(N, 2)`` NORMALIZED coordinates in image 1.
+        x2: ``(N, 2)`` NORMALIZED coordinates in image 2.
         mask: optional ``(N,)`` bool; only these correspondences are used.
 
     Returns:

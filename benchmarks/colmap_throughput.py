@@ -1,7 +1,7 @@
 """Verification throughput (pairs/s) of ``bclfilter.colmap.verify_database`` at 0 / 1 / 2 workers.
 
     python benchmarks/colmap_throughput.py --workers 1,2,0 --driver-only \
-        --out benchmarks/results/colmap_throughput.md
+        --out colmap_throughput.md
 
 Builds (once, under ``--work``) a COLMAP database of all shipped Strecha mini images (29, one
 camera per scene with its ground-truth K as prior), SIFT 8192 max, exhaustive matching without

@@ -1,6 +1,6 @@
 """Is the network's eight-point head the limit of "network only" on the Strecha scenes?
 
-Issue 10's network-only targets (Strecha gaps 2-4: plain NN >= 63.3 mAP5, ratio 0.8 >= 80) are
+The v2 network-only targets (Strecha gaps 2-4: plain NN >= 63.3 mAP5, ratio 0.8 >= 80) are
 judged on the E of the network's last step: the weighted eight-point on the N/4 points the
 second pruning module keeps (``model.bclnet.eight_point_and_verify``, conditioned as the
 weights' config says). This script feeds the same eight-point other weights on the same
@@ -66,7 +66,7 @@ def pair_errors(model, p, others: dict | None = None) -> dict[str, float]:
 
     x1, x2, _ = se.pts(p)
     K1, K2 = p["K1"], p["K2"]
-    h1, h2 = se._normalise(x1, K1), se._normalise(x2, K2)
+    h1, h2 = se._normalize(x1, K1), se._normalize(x2, K2)
     focal = np.mean([K1[0, 0], K1[1, 1], K2[0, 0], K2[1, 1]])
     x = torch.tensor(np.c_[h1, h2], dtype=torch.float32)[None]          # (1, N, 4)
     t_gt = p["t"] / np.linalg.norm(p["t"])

@@ -50,7 +50,11 @@ REFIT = {}
 
 
 def run_variant(v, p, o):
-    from bclfilter import pipeline as P
+    from bclfilter.pipeline import PipelineConfig
+    from bclfilter.pipeline import acceptance as A
+    from bclfilter.pipeline import refine as P
+
+    cfg = PipelineConfig()
 
     if "/" in v:  # KIND:ITERS/rounds,loss,scale,keep
         v, r = v.split("/")
@@ -64,7 +68,7 @@ def run_variant(v, p, o):
                     return lambda *x: mod.refit(*x, **REFIT)
                 return getattr(mod, k)
         P = _P()
-    from bclfilter.estimators import PoseLibBackend
+    from bclfilter.robust import PoseLibBackend
 
     kind, iters = v.split(":")
     check = not iters.endswith("-nc")
@@ -76,7 +80,7 @@ def run_variant(v, p, o):
     if kind.startswith("kp-"):
         keep = S.adalam_idx(p, o["q"])
         if kind.endswith("-nohw"):  # as filter_matches: image size from the keypoints' extent
-            from bclfilter.adalam import adalam_mask
+            from bclfilter.pipeline.prior import adalam_mask
 
             keep = adalam_mask(p["fi"][0], p["fj"][0], o["q"], p["fi"][1], p["fj"][1],
                                p["fi"][2], p["fj"][2], scores=S._scores(p))
@@ -86,26 +90,26 @@ def run_variant(v, p, o):
             sel = np.flatnonzero(keep)
             e = be.estimate(h1[sel], h2[sel], th, max_iters=iters)
             if e.ok:
-                models.append(P.refit(P._as_model(e), h1, h2, th))
+                models.append(P.refit(P.as_model(e), h1, h2, th, cfg))
         if kind in ("kp-order", "kp-second"):
             pr = prob + keep if kind == "kp-order" else prob  # AdaLAM-kept first
             top = np.argsort(-pr, kind="stable")[: max(n // 4, min(n, 400))]
             e = be.estimate(h1[top], h2[top], th, max_iters=iters)
             if e.ok:
-                models.append(P.refit(P._as_model(e), h1, h2, th))
+                models.append(P.refit(P.as_model(e), h1, h2, th, cfg))
         if not models:
             return None, None
-        m = min(models, key=lambda m: P.msac_score(m.E, h1, h2, th))
+        m = min(models, key=lambda m: A.msac_score(m.E, h1, h2, th))
         return m.R, m.t
     if kind == "both":
         order = np.argsort(-prob, kind="stable")
         a = be.estimate(h1, h2, th, max_iters=iters, order=order)
         top = order[: max(n // 4, 5)]
         b = be.estimate(h1[top], h2[top], th, max_iters=iters)
-        ms = [P.refit(P._as_model(e), h1, h2, th) for e in (a, b) if e.ok]
+        ms = [P.refit(P.as_model(e), h1, h2, th, cfg) for e in (a, b) if e.ok]
         if not ms:
             return None, None
-        m = min(ms, key=lambda m: P.msac_score(m.E, h1, h2, th))
+        m = min(ms, key=lambda m: A.msac_score(m.E, h1, h2, th))
         return m.R, m.t
     if kind == "prosac":
         est = be.estimate(h1, h2, th, max_iters=iters, order=np.argsort(-prob, kind="stable"))
@@ -119,21 +123,21 @@ def run_variant(v, p, o):
         e = be.estimate(h1[top], h2[top], th, max_iters=iters,
                         order=np.arange(k) if kind.endswith("p") else None)
         est = e
-    m = P._as_model(est)
+    m = P.as_model(est)
     if est.ok:
-        m = P.refit(m, h1, h2, th)
+        m = P.refit(m, h1, h2, th, cfg)
         if check and kind != "plain":
-            why = P.ordering_uninformative(prob, P.verify(m.E, h1, h2, th), P.SMALL_N)
+            why = P.ordering_uninformative(prob, A.verify(m.E, h1, h2, th), cfg)
             if why is not None:
                 pl = be.estimate(h1, h2, th, max_iters=iters)
                 if pl.ok:
-                    other = P.refit(P._as_model(pl), h1, h2, th)
-                    if P.msac_score(other.E, h1, h2, th) < P.msac_score(m.E, h1, h2, th):
+                    other = P.refit(P.as_model(pl), h1, h2, th, cfg)
+                    if A.msac_score(other.E, h1, h2, th) < A.msac_score(m.E, h1, h2, th):
                         m = other
     if m.E is None:
         return None, None
     if m.R is None:
-        pose = P._pose_of(m, h1, h2, th)
+        pose = P.pose_of(m, h1, h2, th, cfg)
         return pose if pose is not None else (None, None)
     return m.R, m.t
 
@@ -150,7 +154,7 @@ def main(argv=None):
 
     from bclfilter import load_model
     from bclfilter.geometry import pose_error_deg
-    from bclfilter.metrics import pose_map
+    from bclfilter.bench.metrics import pose_map
 
     torch.set_num_threads(1)
     cv2.setNumThreads(1)

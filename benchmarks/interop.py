@@ -1,4 +1,4 @@
-"""Timings for the README's "Interop and export" section, side by side in one process.
+"""Timings for docs/interop.md, side by side in one process.
 
 1. The network (up to the eight-point's weights) per pair: eager BCLNet ("fast" path),
    eager "reference" path (what the export traces), the TorchScript file and the ONNX file
@@ -51,7 +51,7 @@ def main(argv=None) -> int:
     import onnxruntime as ort
 
     import bclfilter
-    from bclfilter.data.synthetic import SyntheticConfig, generate_pairs
+    from bclfilter.bench.synthetic import SyntheticConfig, generate_pairs
     from bclfilter.export import export_model, load_exported
 
     model = bclfilter.load_model()

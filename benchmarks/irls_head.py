@@ -1,6 +1,6 @@
 """Network only with re-solves of the eight-point: what IRLS on the network's own weights buys.
 
-Issue 10's network-only target on Strecha (plain NN >= 63.3 mAP5) is judged on the E of the
+The v2 network-only target on Strecha (plain NN >= 63.3 mAP5) is judged on the E of the
 network's last step. ``benchmarks/eight_point_bound.py`` showed that ideal weights on the
 network's kept N/4 solve every pair, so the weights, not the head, are the limit. This script
 keeps the network's weights and re-solves its eight-point (``BCLNetConfig.irls_steps``,
@@ -61,8 +61,8 @@ def thresholds(variant: str) -> list[float]:
 
 def pair_errors(model, x: np.ndarray, R_gt, t_gt, variants) -> dict[str, float]:
     """max(rotation, translation) error (degrees; 180 where no pose) of each variant on one
-    pair ``x (N, 4)`` of normalised matches."""
-    from bclfilter.evaluation import network_only_pose
+    pair ``x (N, 4)`` of normalized matches."""
+    from bclfilter.bench.evaluation import network_only_pose
     from bclfilter.geometry import (pose_error_deg, reweighted_eight_point,
                                     symmetric_epipolar_distance)
 
@@ -137,7 +137,7 @@ def run_suite(model, suite: str, variants, limit: int, label: str) -> None:
     """Print the table of one suite (``strecha-nn``, ``strecha-ratio`` or a bench suite)."""
     import strecha_estimation as se
 
-    from bclfilter.suites import load_suite
+    from bclfilter.bench.suites import load_suite
 
     t0 = time.time()
     if suite.startswith("strecha-"):
@@ -145,7 +145,7 @@ def run_suite(model, suite: str, variants, limit: int, label: str) -> None:
         rows = []
         for p in se.make_pairs((2, 3, 4), match):
             x1, x2, _ = se.pts(p)
-            x = np.c_[se._normalise(x1, p["K1"]), se._normalise(x2, p["K2"])]
+            x = np.c_[se._normalize(x1, p["K1"]), se._normalize(x2, p["K2"])]
             rows.append(pair_errors(model, x, p["R"], p["t"], variants))
         title = f"Strecha 1024 px gaps 2-4, {match}"
     elif suite.endswith("-ratio"):

@@ -36,10 +36,10 @@ def subsample(xs: np.ndarray, n: int, seed: int) -> np.ndarray:
 def main(argv=None) -> None:
     import torch
 
-    from bclfilter import pipeline
-    from bclfilter.evaluation import network_only_pose
+    from bclfilter.pipeline import core as pipeline
+    from bclfilter.bench.evaluation import network_only_pose
     from bclfilter.geometry import rotation_error_deg
-    from bclfilter.suites import load_suite
+    from bclfilter.bench.suites import load_suite
     from bclfilter.weights import load_model
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -69,7 +69,7 @@ def main(argv=None) -> None:
             for k, p in enumerate(pairs):
                 sel = subsample(p.xs, n, seed=1000 + k)
                 x = p.xs[sel].astype(np.float64)
-                th = p.threshold_normalised(1.0)
+                th = p.threshold_normalized(1.0)
                 for f, m in models.items():
                     res = pipeline.estimate_normalized(m, x[:, :2], x[:, 2:], th,
                                                        focal=1.0 / th)

@@ -1,4 +1,4 @@
-"""Per-part bfloat16 (issue 9's "if the guard fails for a part, that part stays float32"):
+"""Per-part bfloat16 (a part whose guard fails stays float32):
 which blocks of the shipped model could run under bfloat16 autocast with the accuracy guard
 (kept sets of both pruning modules agree with float32 on >= 98 % of points) holding, and
 what each saves; plus the float32 noise floor of the same agreement (1 vs 2 threads, float64,
@@ -22,7 +22,7 @@ import torch
 from bclfilter.model.bcma import BCMA
 from bclfilter.model.bcr import BCR
 from bclfilter.model.order_aware import OrderAwareBranch
-from bclfilter.suites import load_suite
+from bclfilter.bench.suites import load_suite
 from bclfilter.weights import load_model
 
 SUITES = ("synthetic-v1", "rendered-v1")

@@ -1,10 +1,10 @@
 """Small N: how often the rotation error exceeds 5 degrees on random easy cases, N = 32-99.
 
-Easy cases: ``bclfilter.data.synthetic`` pairs with N drawn uniformly in [32, 99], inlier
+Easy cases: ``bclfilter.bench.synthetic`` pairs with N drawn uniformly in [32, 99], inlier
 ratio in [0.5, 0.9], noise 0.3-1.0 px (seed 11). Compared on the same pairs: cv2.findEssentialMat
 (RANSAC, its default, and USAC_MAGSAC) on pixels, the bclfilter default, and a named method
 (``method=cv2.RANSAC``) with the kept N/4 versus all points in the network's order (the
-``SMALL_N`` switch of ``bclfilter.pipeline``).
+``PipelineConfig.small_n`` switch of ``bclfilter.pipeline``).
 
     OMP_NUM_THREADS=1 python benchmarks/small_n.py --pairs 200
 """
@@ -26,8 +26,8 @@ def main(argv=None):
     import torch
 
     import bclfilter
-    from bclfilter import pipeline
-    from bclfilter.data.synthetic import SyntheticConfig, generate_pair, pair_rng
+    from bclfilter.pipeline import PipelineConfig
+    from bclfilter.bench.synthetic import SyntheticConfig, generate_pair, pair_rng
     from bclfilter.geometry import rotation_error_deg
 
     ap = argparse.ArgumentParser()
@@ -64,16 +64,11 @@ def main(argv=None):
             except (cv2.error, TypeError):
                 R = None
             rows[key].append(rot(R))
-        for key, kw, small in (("bclfilter default", {}, pipeline.SMALL_N),
+        for key, kw, small in (("bclfilter default", {}, PipelineConfig().small_n),
                                ("RANSAC named, kept N/4", {"method": cv2.RANSAC}, 0),
                                ("RANSAC named, all in order", {"method": cv2.RANSAC}, 10**9)):
-            old = pipeline.SMALL_N
-            pipeline.SMALL_N = small
-            try:
-                E, mask, info = bclfilter.find_essential_bcl(p.kp1, p.kp2, K1, cameraMatrix2=K2,
-                                                             model=model, return_info=True, **kw)
-            finally:
-                pipeline.SMALL_N = old
+            filt = bclfilter.BCLFilter(model, config=PipelineConfig(small_n=small))
+            E, mask, info = filt.find_essential(p.kp1, p.kp2, K1, K2, return_info=True, **kw)
             R = info.get("R")
             if R is None and E is not None:
                 h1 = cv2.undistortPoints(p.kp1.reshape(-1, 1, 2), K1, None).reshape(-1, 2)

@@ -17,7 +17,7 @@ Methods: ``poselib`` (PoseLib alone), ``magsac`` (cv2 USAC_MAGSAC on pixels), ``
 (``method=cv2.USAC_MAGSAC``), ``v1`` (the 0.1.0 path: MAGSAC on the kept N/4), ``network``
 (the network alone, the paper's protocol as in ``bclfilter bench`` and the training
 validation: the forward's weighted eight-point ``E_hat``, pose by cheirality on the 10 % of
-matches with the smallest residual, ``bclfilter.evaluation.network_only_pose``) and
+matches with the smallest residual, ``bclfilter.bench.evaluation.network_only_pose``) and
 ``network-pipeline`` (the network alone as a user gets it: ``find_essential_bcl(refine=None)``;
 a pair where the pipeline rejects the network's E and falls back to a plain estimator counts
 as a failure, and the JSON lists those pairs under ``fallbacks``).
@@ -90,8 +90,8 @@ def make_pairs(gaps, match: str):
     return pairs
 
 
-def _normalise(x, K):
-    """Pixels ``(M, 2)`` -> normalised image coordinates ``(M, 2)``, float64 (the package's
+def _normalize(x, K):
+    """Pixels ``(M, 2)`` -> normalized image coordinates ``(M, 2)``, float64 (the package's
     ``bclfilter.geometry.normalize_keypoints``)."""
     import torch
 
@@ -109,14 +109,14 @@ def pts(p):
 def _pose_from_E(E, x1, x2, K1, K2, mask=None):
     from bclfilter.geometry import recover_pose
 
-    h1, h2 = _normalise(x1, K1), _normalise(x2, K2)
+    h1, h2 = _normalize(x1, K1), _normalize(x2, K2)
     R, t, _, _ = recover_pose(E, h1, h2, mask=None if mask is None else mask.astype(bool))
     return R, t
 
 
 def adalam_idx(p, q):
     """AdaLAM on the putative matches ``q (M, 2)``: bool mask (M,)."""
-    from bclfilter.adalam import adalam_mask
+    from bclfilter.pipeline.prior import adalam_mask
 
     return adalam_mask(p["fi"][0], p["fj"][0], q, p["fi"][1], p["fj"][1], p["fi"][2],
                        p["fj"][2], scores=_scores(p), hw1=p["fi"][4], hw2=p["fj"][4])
@@ -132,20 +132,20 @@ def _network_only(x1, x2, K1, K2, model=None):
     """The paper's network-only pose on pixels ``x1, x2 (N, 2)``: ``(R, t)`` or ``(None, None)``.
 
     ``model`` (default: the one the pipeline would use, ``$BCLFILTER_WEIGHTS`` or the shipped
-    default at its default precision) is fed the K-normalised matches; the pose is
-    ``bclfilter.evaluation.network_only_pose`` on the forward's ``E_hat`` and residuals, as the
+    default at its default precision) is fed the K-normalized matches; the pose is
+    ``bclfilter.bench.evaluation.network_only_pose`` on the forward's ``E_hat`` and residuals, as the
     bench suites and the training validation score it.
     """
     import torch
 
-    from bclfilter.evaluation import network_only_pose
+    from bclfilter.bench.evaluation import network_only_pose
     from bclfilter.weights import load_model
 
     if model is None:
         if "model" not in _NETWORK:
             _NETWORK["model"] = load_model()
         model = _NETWORK["model"]
-    x = np.c_[_normalise(x1, K1), _normalise(x2, K2)]
+    x = np.c_[_normalize(x1, K1), _normalize(x2, K2)]
     with torch.no_grad():
         out = model(torch.tensor(x, dtype=torch.float32)[None])
     return network_only_pose(out.E_hat[0].double().numpy(), x,
@@ -162,7 +162,7 @@ FALLBACKS: list[str] = []
 
 def run_method(method: str, p):
     import bclfilter
-    from bclfilter.estimators import get_backend
+    from bclfilter.robust import get_backend
 
     x1, x2, q = pts(p)
     K1, K2 = p["K1"], p["K2"]
@@ -225,7 +225,7 @@ def main(argv=None):
     import warnings
 
     from bclfilter.geometry import pose_error_deg
-    from bclfilter.metrics import pose_map
+    from bclfilter.bench.metrics import pose_map
 
     warnings.simplefilter("ignore")
     cv2.setNumThreads(1)

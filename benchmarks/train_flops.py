@@ -1,6 +1,6 @@
 """How many pairs per hour this CPU's arithmetic allows for a v2 training step: a roofline.
 
-Issue 10 asks for 64,000 training pairs per hour, 4x v1's 16,000. This script asks how much
+The v2 target asks for 64,000 training pairs per hour, 4x v1's 16,000. This script asks how much
 of that gap code could ever close on the machine at hand. It counts the floating-point work
 of one training step and divides the machine's measured matrix-product rate by it:
 
@@ -33,8 +33,8 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))   # its sibling script
 from speed import _count, _measure_matmul  # noqa: E402
 
-from bclfilter.data.mix import MixConfig, sample_v2_batch
-from bclfilter.loss import BCLNetLoss
+from weights_tools.data.mix import MixConfig, sample_v2_batch
+from weights_tools.loss import BCLNetLoss
 from bclfilter.model import BCLNet, BCLNetConfig
 
 

@@ -1,6 +1,6 @@
 """Where a v2 training step's time goes, and what two speed-up ideas would buy.
 
-Issue 10 asks for 4x v1's training throughput in pairs per hour. This script measures one
+The v2 target asks for 4x v1's training throughput in pairs per hour. This script measures one
 training step of the v2 run (BCLNet at a checkpoint's config, batch B of the v2 mix, bfloat16
 autocast, the paper's loss, backward, Adam) split into its phases, at fixed N per batch:
 
@@ -33,8 +33,8 @@ import numpy as np
 import torch
 
 import bclfilter.model.graph_conv as graph_conv
-from bclfilter.data.mix import MixConfig, sample_v2_batch
-from bclfilter.loss import BCLNetLoss
+from weights_tools.data.mix import MixConfig, sample_v2_batch
+from weights_tools.loss import BCLNetLoss
 from bclfilter.model import BCLNet, BCLNetConfig
 from bclfilter.model.precision import autocast
 
@@ -146,7 +146,7 @@ def main(argv=None) -> None:
     torch.set_num_threads(args.threads)
     pool = None
     if args.pool is not None:
-        from bclfilter.data.pool import PoolReader
+        from weights_tools.data.pool import PoolReader
         pool = PoolReader(args.pool)
         pool.refresh()
     model = load(args.checkpoint)

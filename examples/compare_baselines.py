@@ -1,7 +1,7 @@
 """RANSAC vs USAC_MAGSAC vs BCLNet (network only, + MAGSAC, + PROSAC) on generated pairs.
 
-Every pair has an exact ground-truth pose and inlier labels (bclfilter.data.synthetic), so
-this script is also how the refinement choices of bclfilter.pipeline are measured: re-run it
+Every pair has an exact ground-truth pose and inlier labels (bclfilter.bench.synthetic), so
+this script is also how the refinement choices of bclfilter.pipeline.core are measured: re-run it
 with trained weights (--weights FILE or $BCLFILTER_WEIGHTS) and more pairs, e.g.
 
     python examples/compare_baselines.py --pairs 200 --n 2000 --weights best.pt
@@ -19,10 +19,10 @@ import warnings
 import numpy as np
 import torch
 
-from bclfilter.data.synthetic import SyntheticConfig, generate_pairs
-from bclfilter.estimators import get_backend
+from bclfilter.bench.synthetic import SyntheticConfig, generate_pairs
+from bclfilter.robust import get_backend
 from bclfilter.geometry import pose_error_deg, recover_pose
-from bclfilter.metrics import summarize
+from bclfilter.bench.metrics import summarize
 from bclfilter.model import BCLNet, BCLNetConfig
 from bclfilter.pipeline import estimate_normalized_batch, verify
 from bclfilter.weights import WeightsError, load_model
@@ -113,7 +113,7 @@ def main() -> None:
               f"{s['median_err_R']:.2f} | {s['median_err_t']:.2f} | {s['precision']:.3f} | "
               f"{s['recall']:.3f} | {s['f1']:.3f} | {ms:.0f} | {fallbacks.get(label, '-')} |")
     print("\nP/R/F against the generator's construction labels; mAP as in the BCLNet paper "
-          "(bclfilter.metrics.pose_map).")
+          "(bclfilter.bench.metrics.pose_map).")
     if note:
         print(f"NOTE: {note}")
 

@@ -1,6 +1,6 @@
 """A LightGlue / SuperGlue style matcher output through bclfilter, as tensors.
 
-No network matcher here (nothing is downloaded): a generated pair (bclfilter.data.synthetic)
+No network matcher here (nothing is downloaded): a generated pair (bclfilter.bench.synthetic)
 supplies keypoints with a ground truth, laid out as LightGlue returns them (before its
 ``rbd``, remove-batch-dimension, helper):
 ``keypoints0`` (1, N0, 2), ``keypoints1`` (1, N1, 2), ``matches0``
@@ -17,8 +17,8 @@ import numpy as np
 import torch
 
 import bclfilter
-from bclfilter.data.synthetic import SyntheticConfig, generate_pairs
-from bclfilter.inputs import matched_keypoints
+from bclfilter.bench.synthetic import SyntheticConfig, generate_pairs
+from bclfilter.api.inputs import matched_keypoints
 
 torch.set_num_threads(1)
 rng = np.random.default_rng(0)

@@ -1,6 +1,6 @@
 """Keypoint / descriptor arrays (as SuperPoint, DISK, ALIKED give them) through filter_matches.
 
-No network features here: a generated pair (bclfilter.data.synthetic) supplies keypoints with
+No network features here: a generated pair (bclfilter.bench.synthetic) supplies keypoints with
 a ground truth, each correspondence gets a random 256-D descriptor shared by both images (plus
 noise), and unmatched distractor keypoints get descriptors of their own. Mutual nearest
 neighbours give an (M, 2) index array; filter_matches keeps the geometric ones and returns an
@@ -15,7 +15,7 @@ import numpy as np
 import torch
 
 import bclfilter
-from bclfilter.data.synthetic import SyntheticConfig, generate_pairs
+from bclfilter.bench.synthetic import SyntheticConfig, generate_pairs
 
 torch.set_num_threads(1)
 rng = np.random.default_rng(0)

@@ -3,8 +3,8 @@
     nice -n 5 python -m weights_tools.data_cost --geo-pairs 40 --rendered-pairs 8
     nice -n 5 python -m weights_tools.data_cost --geo-pairs 0 --rendered-pairs 0 --step-n 256,1000,4000
 
-Geometric pairs (bclfilter.data.mix, every scenario and style) are timed at N = 256, 1000 and
-4000; rendered pool pairs (bclfilter.data.pool, variant v2: render two views, SIFT, NN
+Geometric pairs (weights_tools.data.mix, every scenario and style) are timed at N = 256, 1000 and
+4000; rendered pool pairs (weights_tools.data.pool, variant v2: render two views, SIFT, NN
 matching) one by one. Times are CPU-seconds of this process (``time.process_time``), so other
 jobs on the machine inflate them less than wall time; one thread (OMP / OpenCV / torch).
 ``--step-n`` also times one training step per N (batch ``--step-batch``, BCLNetConfig(),
@@ -24,8 +24,8 @@ import numpy as np
 def _step_cost(ns, batch, precision, rng) -> dict:
     import torch
 
-    from bclfilter.data.mix import MixConfig, sample_v2_batch
-    from bclfilter.loss import BCLNetLoss
+    from weights_tools.data.mix import MixConfig, sample_v2_batch
+    from weights_tools.loss import BCLNetLoss
     from bclfilter.model import BCLNet, BCLNetConfig
     from bclfilter.model.precision import autocast
     from weights_tools.train import to_tensors
@@ -64,8 +64,8 @@ def main(argv: list[str] | None = None) -> int:
     import cv2
     import torch
 
-    from bclfilter.data.mix import MixConfig, sample_v2_batch
-    from bclfilter.data.pool import render_pool_pair
+    from weights_tools.data.mix import MixConfig, sample_v2_batch
+    from weights_tools.data.pool import render_pool_pair
 
     cv2.setNumThreads(1)
     torch.set_num_threads(1)

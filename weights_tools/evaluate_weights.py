@@ -1,4 +1,4 @@
-"""Measure one weights file on every suite issue 10 (weights v2) judges, and compare two files.
+"""Measure one weights file on every suite the v2 weights' targets judge, and compare two files.
 
     python -m weights_tools.evaluate_weights v1 --out runs/eval/v1          # or a path
     python -m weights_tools.evaluate_weights runs/v2/best_fp16.pt --out runs/eval/v2
@@ -18,7 +18,7 @@ weights passed as ``--weights`` / ``$BCLFILTER_WEIGHTS``):
 Each writes its own file under ``--out`` (``synthetic-v1.json``, ``rendered-v1.json``,
 ``strecha_*.json``) and ``summary.json`` gathers ``{row: {"mAP5": .., "median": ..}}``
 (``median``: the rotation error of bench rows, max(rotation, translation) of Strecha rows).
-``--compare A B`` prints the rows side by side and the shipping rule of issue 10: B may
+``--compare A B`` prints the rows side by side and the shipping rule: B may
 replace A as the default only if no synthetic-v1 / rendered-v1 bucket of the default path and
 no Strecha row of the default paths is worse (mAP5; ties allowed). Each gated row also gets a
 paired test (exact McNemar on the per-pair 5-degree successes), so a worse row can be told

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 from pathlib import Path
 
 import torch
@@ -34,6 +35,17 @@ import torch
 from bclfilter.model import BCLNet, BCLNetConfig
 from bclfilter.weights import load_model, state_digest
 
+
+
+def _portable(path) -> str:
+    """A path as shipped weights may record it: relative to the working directory when it lies
+    below it, else the last two components (no development machine's layout in the file)."""
+    p = Path(path)
+    try:
+        return Path(os.path.relpath(p.resolve(), Path.cwd())).as_posix() if \
+            p.resolve().is_relative_to(Path.cwd()) else Path(*p.parts[-2:]).as_posix()
+    except ValueError:
+        return Path(*p.parts[-2:]).as_posix()
 
 def parse_config_settings(items: list[str]) -> dict:
     """``["irls_steps=10", "irls_final_threshold=1e-7"]`` -> ``{"irls_steps": 10, ...}``: each
@@ -74,15 +86,15 @@ def export(checkpoint: Path, out: Path, log: Path | None = None, note: str = "",
     half = {k: v.half() if v.is_floating_point() else v for k, v in model.state_dict().items()}
     # a best.pt of a run with --ema holds the weight average it validated (its val row says so)
     validated_ema = str((ckpt.get("val") or {}).get("weights", "")).startswith("ema")
-    meta = {"source": str(checkpoint), "step": int(ckpt.get("step", -1)), "note": note,
+    meta = {"source": _portable(checkpoint), "step": int(ckpt.get("step", -1)), "note": note,
             "weights": "ema" if use_ema or validated_ema else "model"}
     if isinstance(ckpt.get("averaged_from"), list):   # weights_tools.average_weights
-        meta["averaged_from"] = [str(x) for x in ckpt["averaged_from"]]
+        meta["averaged_from"] = [_portable(x) for x in ckpt["averaged_from"]]
     if isinstance(ckpt.get("val"), dict):
         meta["validation"] = {k: float(v) for k, v in ckpt["val"].items()
                               if isinstance(v, (int, float))}
     if log is not None and log.exists():
-        from .model_card import read_log
+        from weights_tools.model_card import read_log
         rows = read_log(log, parent_log)
         train_rows = [r for r in rows if r.get("kind") == "train"]
         if train_rows:

@@ -8,25 +8,25 @@ Measures, for the given weights (default: the shipped ones, ``load_model()``), o
 (``images:`` suite; default the shipped Strecha mini set, VALIDATION ONLY), on rendered pairs
 (``rendered-v1``) and on the synthetic generator:
 
-``ranges``   coordinate ranges of the normalised input (what the network sees) per source,
+``ranges``   coordinate ranges of the normalized input (what the network sees) per source,
              next to the training generator's (FOV 40-100 deg).
 ``heads``    per source: what carries the weighted eight-point (effective number of points,
              points holding 90 % of the weight, weight mass on true inliers, inlier share of the
              N/4 survivors vs of the input), E_hat's pose error, how close it is to the prior
              ``R = I, t = (0, 0, 1)``, and the same weights fed to other eight-points:
-             float64, Hartley-normalised (isotropic, weighted centroid / scale), and with
+             float64, Hartley-normalized (isotropic, weighted centroid / scale), and with
              the essential projection (singular values (1, 1, 0)); plus oracles (the
              survivors that are true inliers, ``ys < 1e-4`` and strict ``ys < 1e-6``,
-             uniform weights, Hartley-normalised) and an IRLS variant (3 re-solves with the
+             uniform weights, Hartley-normalized) and an IRLS variant (3 re-solves with the
              weights times the network's own score ``1e-4 / (1e-4 + r)``).
-``conditioning``  singular values of the weighted design matrix, raw vs Hartley-normalised.
+``conditioning``  singular values of the weighted design matrix, raw vs Hartley-normalized.
 ``n_ratio``  ratio-tested real matches sub-sampled to N = 300 / 500 / 800, and the synthetic
              generator at inlier ratios 30 / 60 / 90 %.
 ``fov``      synthetic FOV sweep (``SyntheticConfig(fov_deg_range=...)``).
 
 The model is not changed: every variant recomputes E from the weights the network produced.
 Inlier labels everywhere: the protocol's ``ys < 1e-4`` (squared symmetric epipolar distance,
-normalised). Pose error = max(rotation error, translation-direction error), network-only
+normalized). Pose error = max(rotation error, translation-direction error), network-only
 protocol (``cv2.recoverPose`` on the 10 % smallest residuals under the estimate).
 """
 
@@ -41,12 +41,12 @@ import time
 import numpy as np
 import torch
 
-from bclfilter.evaluation import network_only_pose
+from bclfilter.bench.evaluation import network_only_pose
 from bclfilter.geometry import pose_error_deg
 from bclfilter.weights import load_model
 
 INLIER = 1e-4
-#: a strict label: symmetric epipolar distance 1e-3 (normalised), 0.6 px at f = 575 px
+#: a strict label: symmetric epipolar distance 1e-3 (normalized), 0.6 px at f = 575 px
 STRICT = 1e-6
 PARTS = ("ranges", "heads", "conditioning", "n_ratio", "fov")
 
@@ -124,21 +124,21 @@ def _rot_angle(R) -> float:
 
 
 def _real_pairs(spec: str, ratio: float | None, gaps: str):
-    from bclfilter.suites import load_suite
+    from bclfilter.bench.suites import load_suite
 
     s = load_suite(f"images:{spec}", gaps=gaps, ratio=ratio)
     return [(p.xs.astype(np.float64), p.ys, p.R, p.t) for p in s], s
 
 
 def _rendered_pairs(count: int):
-    from bclfilter.suites import load_suite
+    from bclfilter.bench.suites import load_suite
 
     s = load_suite("rendered-v1", limit=count)
     return [(p.xs.astype(np.float64), p.ys, p.R, p.t) for p in s]
 
 
 def _synthetic_pairs(seed: int, count: int, **cfg):
-    from bclfilter.data.synthetic import SyntheticConfig, generate_pairs
+    from bclfilter.bench.synthetic import SyntheticConfig, generate_pairs
 
     ps = generate_pairs(seed, count, SyntheticConfig.from_dict(cfg))
     return [(p.xs.astype(np.float64), p.ys, p.R, p.t) for p in ps]
@@ -148,7 +148,7 @@ def _synthetic_pairs(seed: int, count: int, **cfg):
 
 
 def analyse_pair(model, x, ys, R_gt, t_gt) -> dict:
-    """Everything the tables need for one pair (N, 4) normalised."""
+    """Everything the tables need for one pair (N, 4) normalized."""
     with torch.inference_mode():
         out = model(torch.as_tensor(x, dtype=torch.float32)[None])
     gt = ys < INLIER
@@ -240,7 +240,7 @@ def _analyse(model, pairs) -> list[dict]:
 
 
 def part_ranges(real, rendered, args) -> dict:
-    print("\n## Coordinate ranges of the normalised input (x = K^-1 [u v 1])\n")
+    print("\n## Coordinate ranges of the normalized input (x = K^-1 [u v 1])\n")
     print("| source | pairs | hor. FOV (deg) | 95th pct abs(x) | max abs(x) | 95th pct abs(y) |"
           " max abs(y) |")
     print("|" + "---|" * 7)

@@ -1,24 +1,23 @@
 """Write a shipped weights file's model-card section from its own records.
 
     python -m weights_tools.model_card bclfilter/weights/bclnet_outdoor_synth_v2.pt \
-        --log weights_tools/logs/bclnet_v2_run/log.jsonl \
-        --eval weights_tools/logs/bclnet_v2_run/eval/v1 \
-               weights_tools/logs/bclnet_v2_run/eval/shipped_v2
+        --log runs/v2/log.jsonl \
+        --eval eval/v1 \
+               eval/v2
 
 Everything in the section comes from three places, so that a number in the card is a number
 some command measured: the file itself (size, SHA-256, config, the step and weight average it
 was exported from, ``weights_tools.export_weights``'s provenance), the run's ``log.jsonl``
 (pairs seen, wall time, throughput per phase, the settings each resume changed, every
 validation), and two ``weights_tools.evaluate_weights`` output directories (the previous
-default and this file, measured with the same code: the side-by-side table and the rule of
-issue 10). Prints markdown to stdout (``--out`` writes it to a file).
+default and this file, measured with the same code: the side-by-side table and the shipping rule). Prints markdown to stdout (``--out`` writes it to a file).
 
 A run begun from another run's weights (``train --init-step``, e.g. the v2 run's
 ``restart_14200`` branch) gives ``--parent-log`` the first run's log too, so that the card
 counts the file's whole training (:func:`join_logs`).
 
-``--table targets`` prints issue 10's target table instead (v1, from ``--v1``, default the OLD
-evaluation, against this file), ``--table suites`` the README's side-by-side table of every
+``--table targets`` prints the v2 target table instead (v1, from ``--v1``, default the OLD
+evaluation, against this file), ``--table suites`` the side-by-side table (docs/weights/v2/evaluation.md) of every
 suite the targets judge (OLD against NEW).
 """
 
@@ -31,7 +30,7 @@ from pathlib import Path
 
 import torch
 
-from .evaluate_weights import compare
+from weights_tools.evaluate_weights import compare
 
 
 def read_log(path: Path, parent: Path | None = None) -> list[dict]:
@@ -170,7 +169,7 @@ def section(weights: Path, log: Path, eval_old: Path, eval_new: Path,
     return "\n".join(lines) + "\n"
 
 
-#: Issue 10's score targets on real scenes and rendered-v1, in the issue's order: (label,
+#: The v2 weights' score targets on real scenes and rendered-v1, in order: (label,
 #: summary row, threshold); ``None`` marks where the default-vs-PoseLib row (mAP5 and median,
 #: ``POSELIB_NN``) goes. Thresholds are the baselines the issue quotes (same pairs).
 SCORE_TARGETS = (
@@ -181,7 +180,7 @@ SCORE_TARGETS = (
     ("Strecha ratio 0.8: default >= PoseLib (98.3)", "strecha_gaps234_ratio default", 98.3),
     ("rendered-v1: network only >= cv2 RANSAC (25.5)", "rendered-v1 bcl all", 25.5),
 )
-#: PoseLib on Strecha gaps 2-4 plain NN: mAP5 95.0, median error 0.25 deg (issue 10).
+#: PoseLib on Strecha gaps 2-4 plain NN: mAP5 95.0, median error 0.25 deg (the v2 targets).
 POSELIB_NN = (95.0, 0.25)
 #: v1's training throughput (its model card: 8 pairs per 1.8 s, 2 threads, N 1000), pairs/h.
 V1_PAIRS_PER_HOUR = 16_000
@@ -199,7 +198,7 @@ def _met(flag: bool) -> str:
 
 def targets(v1_eval: Path, new_eval: Path, log: Path, step: int,
             parent: Path | None = None) -> str:
-    """Issue 10's target table, v1 against the file evaluated in ``new_eval``: the score targets
+    """The v2 target table, v1 against the file evaluated in ``new_eval``: the score targets
     from the two ``evaluate_weights`` summaries, throughput and pairs seen from the run's log
     up to ``step`` (the file's training step). Markdown."""
     a, b = _rows(v1_eval), _rows(new_eval)
@@ -242,7 +241,7 @@ def targets(v1_eval: Path, new_eval: Path, log: Path, step: int,
     return "\n".join(out) + "\n"
 
 
-#: The README's side-by-side table: (title, summary-row prefix, buckets) of the bench suites,
+#: The side-by-side table: (title, summary-row prefix, buckets) of the bench suites,
 #: then the Strecha evaluations with their methods.
 SUITE_GROUPS = (
     ("synthetic-v1, default path", "synthetic-v1 default", BUCKETS["synthetic-v1"] + ("all",)),
@@ -295,7 +294,7 @@ def main(argv=None) -> int:
                     f"no GPU; torch {torch.__version__}; one training thread")
     ap.add_argument("--out", type=Path)
     ap.add_argument("--table", choices=("section", "targets", "suites"), default="section",
-                    help="what to print: the model-card section (default), issue 10's target "
+                    help="what to print: the model-card section (default), the v2 target "
                          "table, or the side-by-side table of the suites")
     ap.add_argument("--v1", type=Path, help="evaluation directory of v1 for --table targets "
                                             "(default: OLD)")

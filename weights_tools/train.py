@@ -9,8 +9,8 @@
         --out runs/v2 ...                                         # training data v2
     python -m weights_tools.train ... --procs 2 --threads 1      # two data-parallel processes
 
-``--data v2`` (:mod:`bclfilter.data.mix`) draws N per batch (256-4000) and mixes geometric pairs
-made on the fly with rendered pairs read from a disk pool (:mod:`bclfilter.data.pool`) that
+``--data v2`` (:mod:`weights_tools.data.mix`) draws N per batch (256-4000) and mixes geometric pairs
+made on the fly with rendered pairs read from a disk pool (:mod:`weights_tools.data.pool`) that
 ``--pool-workers`` background processes fill while training runs; the loop never waits for
 them (it uses the pairs complete at its last refresh, every ``--pool-refresh`` steps, and only
 geometric pairs while the pool is empty). v2 validates on ``--val`` suites (default: the first
@@ -43,11 +43,11 @@ from typing import Callable
 import numpy as np
 import torch
 
-from bclfilter.data.mix import MixConfig, sample_v2_batch
-from bclfilter.data.synthetic import SyntheticConfig, generate_pairs, sample_batch
-from bclfilter.evaluation import evaluate_network_only
+from weights_tools.data.mix import MixConfig, sample_v2_batch
+from bclfilter.bench.synthetic import SyntheticConfig, generate_pairs, sample_batch
+from bclfilter.bench.evaluation import evaluate_network_only
 from bclfilter.geometry import essential_from_pose, virtual_correspondences
-from bclfilter.loss import BCLNetLoss
+from weights_tools.loss import BCLNetLoss
 from bclfilter.model import BCLNet, BCLNetConfig, from_official
 from bclfilter.model.compiled import compile_model, compile_supported
 from bclfilter.model.precision import PRECISIONS, autocast, resolve_precision
@@ -82,7 +82,7 @@ def h5_source(path: str, n: int, batch: int) -> Callable:
     Pairs are drawn uniformly; each contributes ``n`` correspondences drawn without
     replacement (with replacement if it has fewer than ``n``).
     """
-    from bclfilter.data.hdf5 import OANetDataset
+    from bclfilter.bench.hdf5 import OANetDataset
     data = OANetDataset(path)
 
     def draw(rng: np.random.Generator) -> dict:
@@ -176,7 +176,7 @@ def shared_n(seed: int, step: int, n_range: tuple[int, int]) -> int:
     """N of step ``step`` of a data-parallel v2 run: the same on every process (each step waits
     for the slowest process, so all draw equal N), from its own stream so that it depends only
     on ``(seed, step)`` (a resume needs no extra state)."""
-    from bclfilter.data.mix import sample_n
+    from weights_tools.data.mix import sample_n
     return sample_n(np.random.default_rng([int(seed), 7_919, int(step)]), tuple(n_range))
 
 
@@ -281,7 +281,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--clusters", type=int, default=150)
     p.add_argument("--eight-point", choices=("official", "conditioned"), default="official",
                    help="the network's eight-point (BCLNetConfig.eight_point); 'conditioned' "
-                        "adds Hartley's weighted normalisation (docs/failure_analysis.md)")
+                        "adds Hartley's weighted normalization (docs/failure_analysis.md)")
     p.add_argument("--lr", type=float, default=1e-3)
     p.add_argument("--lr-final", type=float, default=0.05, help="final lr as a fraction")
     p.add_argument("--ema", type=float, default=0.0, metavar="DECAY",
@@ -298,7 +298,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--h5", help="train on this OANet-layout HDF5 file instead of generated data")
     p.add_argument("--data", choices=["v1", "v2"], default="v1",
                    help="generated data: v1 (one geometric preset, fixed --n) or v2 "
-                        "(bclfilter.data.mix: scenarios, N per batch, rendered pool)")
+                        "(weights_tools.data.mix: scenarios, N per batch, rendered pool)")
     p.add_argument("--n-range", type=int, nargs=2, default=(256, 4000), metavar=("LO", "HI"),
                    help="v2: N per batch, log-uniform")
     p.add_argument("--rendered-share", type=float, default=0.5,
@@ -333,7 +333,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "averaged every step; --batch is the whole batch, split evenly; each "
                         "process draws its own pairs, all of one N per step). On this 2-core "
                         "Xeon two one-thread processes train faster than one two-thread one "
-                        "(README, Training)")
+                        "(docs/training.md)")
     p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     p.add_argument("--time-limit", type=float, default=None,
                    help="stop (saving last.pt) after this many seconds")
@@ -356,7 +356,7 @@ def validation_sets(args) -> list[tuple[str, tuple[list, list, list, list]]]:
                         "generated")
     if args.val_h5 or spec == "generated":
         return [("generated" if not args.val_h5 else "val-h5", validation_set(args))]
-    from bclfilter.suites import load_suite
+    from bclfilter.bench.suites import load_suite
     out = []
     for item in spec.split(","):
         item = item.strip()
@@ -378,7 +378,7 @@ def validation_sets(args) -> list[tuple[str, tuple[list, list, list, list]]]:
 
 def validation_set(args) -> tuple[list, list, list, list]:
     if args.val_h5:
-        from bclfilter.data.hdf5 import read_pairs
+        from bclfilter.bench.hdf5 import read_pairs
         recs = read_pairs(args.val_h5)[: args.val_pairs]
     else:
         recs = generate_pairs(VAL_SEED, args.val_pairs,
@@ -497,7 +497,7 @@ def train(args: argparse.Namespace, group: ProcessGroup | None = None) -> dict:
         draw = h5_source(args.h5, args.n, local_batch)
     elif args.data == "v2":
         if args.pool_dir is not None:
-            from bclfilter.data.pool import PoolReader, start_background_fill
+            from weights_tools.data.pool import PoolReader, start_background_fill
             if args.pool_pairs > 0 and args.pool_workers > 0 and group.main:
                 start_background_fill(args.pool_dir, args.pool_pairs, seed=args.pool_seed,
                                       variant=args.pool_variant, workers=args.pool_workers)

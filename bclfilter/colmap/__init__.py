@@ -11,9 +11,9 @@ Modules: ``verify`` (reading pairs, writing two-view geometries), ``worker`` (on
 ``distributed`` (Ray), ``reconstruct`` (the pipeline), ``cli`` (``bclfilter colmap ...``).
 """
 
-from ._deps import MissingExtraError
-from .reconstruct import reconstruct
-from .verify import ColmapVerificationWarning, read_pairs_file, verify_database
+from bclfilter.colmap._deps import MissingExtraError
+from bclfilter.colmap.reconstruct import reconstruct
+from bclfilter.colmap.verify import ColmapVerificationWarning, read_pairs_file, verify_database
 
 __all__ = ["ColmapVerificationWarning", "MissingExtraError", "read_pairs_file", "reconstruct",
            "verify_database"]

@@ -6,7 +6,7 @@ import argparse
 import json
 import sys
 
-from ._deps import MissingExtraError
+from bclfilter.colmap._deps import MissingExtraError
 
 
 def _verify_flags(p: argparse.ArgumentParser) -> None:
@@ -60,7 +60,7 @@ def main(argv: list[str]) -> int:
     args = build_parser().parse_args(argv)
     try:
         if args.command == "verify":
-            from .verify import verify_database
+            from bclfilter.colmap.verify import verify_database
 
             summary = verify_database(
                 args.database, min_inliers=args.min_inliers, pairs=args.pairs,
@@ -70,7 +70,7 @@ def main(argv: list[str]) -> int:
                 progress=not args.no_progress)
             print(json.dumps(summary, indent=1))
             return 0
-        from .reconstruct import reconstruct
+        from bclfilter.colmap.reconstruct import reconstruct
 
         res = reconstruct(
             args.image_dir, args.out, camera_model=args.camera_model,

@@ -17,8 +17,8 @@ from __future__ import annotations
 
 from typing import Callable, Iterator
 
-from ._deps import require_ray
-from .worker import verify_batch
+from bclfilter.colmap._deps import require_ray
+from bclfilter.colmap.worker import verify_batch
 
 __all__ = ["run_batches", "MAX_RETRIES"]
 

@@ -20,8 +20,8 @@ import shutil
 import time
 from pathlib import Path
 
-from ._deps import require_pycolmap
-from .verify import verify_database
+from bclfilter.colmap._deps import require_pycolmap
+from bclfilter.colmap.verify import verify_database
 
 __all__ = ["reconstruct", "MATCHERS", "VERIFICATIONS"]
 

@@ -44,8 +44,8 @@ from typing import Iterable, Iterator, Sequence
 
 import numpy as np
 
-from ._deps import require_pycolmap
-from .worker import VerifyOptions, verify_batch
+from bclfilter.colmap._deps import require_pycolmap
+from bclfilter.colmap.worker import VerifyOptions, verify_batch
 
 __all__ = ["verify_database", "read_pairs_file", "ColmapVerificationWarning"]
 
@@ -256,7 +256,7 @@ def verify_database(db_path: str | os.PathLike, min_inliers: int = 15,
             for b, payload in batches():
                 write(b, verify_batch(payload, opts, b))
         else:
-            from .distributed import run_batches
+            from bclfilter.colmap.distributed import run_batches
 
             run_batches(batches(), opts, write, workers=workers, address=ray_address)
         if bar is not None:

@@ -67,7 +67,7 @@ def VerifyOptions(*, threshold: float = 1.0, prob: float = 0.9999, max_iters: in
 def _filter(opts: dict):
     key = (opts["weights"], opts["device"], opts["batch_size"])
     if key not in _FILTERS:
-        from ..api import BCLFilter
+        from bclfilter.api.core import BCLFilter
 
         _FILTERS[key] = BCLFilter(weights=opts["weights"], device=opts["device"],
                                   batch_size=opts["batch_size"])
@@ -140,7 +140,7 @@ def _verify_batch(payload: Sequence[dict], opts: dict) -> list[dict]:
         else:
             net_idx.append(i)
     if net_idx:
-        from ..api import BCLFilterWarning
+        from bclfilter.api.core import BCLFilterWarning
 
         filt = _filter(opts)
         with warnings.catch_warnings():

@@ -9,9 +9,9 @@
 - ``bclnet.BCLNet``: two pruning modules, weighted eight-point, full-size verification.
 """
 
-from .bclnet import BCLNet, BCLNetOutput
-from .config import BCLNetConfig
-from .official_layout import from_official, official_key_map, to_official
+from bclfilter.model.bclnet import BCLNet, BCLNetOutput
+from bclfilter.model.config import BCLNetConfig
+from bclfilter.model.official_layout import from_official, official_key_map, to_official
 
 __all__ = ["BCLNet", "BCLNetConfig", "BCLNetOutput", "from_official", "official_key_map",
            "to_official"]

@@ -7,11 +7,11 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from ..geometry import (reweighted_eight_point, symmetric_epipolar_distance,
+from bclfilter.geometry import (reweighted_eight_point, symmetric_epipolar_distance,
                         weighted_eight_point)
-from .config import BCLNetConfig
-from .precision import autocast, check_precision, float32_region, resolve_precision
-from .pruning_module import PruningModule
+from bclfilter.model.config import BCLNetConfig
+from bclfilter.model.precision import autocast, check_precision, float32_region, resolve_precision
+from bclfilter.model.pruning_module import PruningModule
 
 IMPLS = ("fast", "reference")
 
@@ -33,18 +33,18 @@ class BCLNetOutput:
             ``config.irls_steps`` re-solves, if any), unit Frobenius norm (sign arbitrary),
             convention ``x2^T E x1 = 0``.
         residuals: ``(B, N)`` symmetric epipolar distance of every input under ``E_hat``
-            (normalised coordinates): the full-size verification.
+            (normalized coordinates): the full-size verification.
         scores: ``(B, N)`` inlier score in [0, 1], the per-correspondence weight omega of the
             final verification: ``scores = th / (th + residuals)`` with ``th`` the inlier
             threshold (1e-4). It is 1 on the epipolar curve, exactly 0.5 at the threshold, and
             ``scores > 0.5`` is the same decision as ``residuals < th``.
-        eight_point_weights: ``(B, N2)`` the network's normalised eight-point weights on
+        eight_point_weights: ``(B, N2)`` the network's normalized eight-point weights on
             ``kept[1]`` (the first solve's; re-solves multiply them by verification scores).
         guide_scores: ``(B, N)`` the verification scores under the first (single) solve, the
             paper's ``E_hat``; the same tensor as ``scores`` when ``config.irls_steps`` is 0.
             The guided estimators of the default path rank the matches by them: a ranking by
             the re-solved E is narrower, and measured worse for them on the generated suites
-            (README, "Weights v2").
+            (docs/decisions.md).
     """
 
     logits: list[torch.Tensor]
@@ -75,7 +75,7 @@ def eight_point_and_verify(x: torch.Tensor, x_kept: torch.Tensor, weights: torch
     graph.
 
     Args:
-        x: ``(B, N, 4)`` all correspondences (normalised coordinates).
+        x: ``(B, N, 4)`` all correspondences (normalized coordinates).
         x_kept: ``(B, N2, 4)`` the points the second pruning module kept.
         weights: ``(B, N2)`` their eight-point weights.
     Returns:
@@ -113,7 +113,7 @@ class BCLNet(nn.Module):
             verification stay float32 (``bclfilter.model.precision``). Parameters stay
             float32 either way. Switch later with :meth:`set_precision`.
 
-    ``forward(x)``: ``x (B, N, 4)`` correspondences ``[x1 y1 x2 y2]`` normalised by each
+    ``forward(x)``: ``x (B, N, 4)`` correspondences ``[x1 y1 x2 y2]`` normalized by each
     camera's intrinsics; ``N >= config.min_correspondences`` (32 by default), else
     ``ValueError``. Returns a ``BCLNetOutput``.
     """

@@ -11,17 +11,17 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .graph_conv import GroupedGraphConv
-from .layers import Conv1x1, PointwiseBlock, layer_norm_channels
-from .resnet_block import ResNetBlock
+from bclfilter.model.graph_conv import GroupedGraphConv
+from bclfilter.model.layers import Conv1x1, PointwiseBlock, layer_norm_channels
+from bclfilter.model.resnet_block import ResNetBlock
 
 
 class BCMAttention(nn.Module):
     """Channel attention with local context embedding.
 
-    Input ``z`` ``(B, C, N)`` (already layer-normalised), output ``(B, C, N)`` =
+    Input ``z`` ``(B, C, N)`` (already layer-normalized), output ``(B, C, N)`` =
     ``project_out(A v) + z`` with ``A = softmax(tau * q_hat k_hat^T)`` per head, q_hat and k_hat
-    L2-normalised over the N points.
+    L2-normalized over the N points.
     """
 
     def __init__(self, channels: int, heads: int, k: int, groups: int):

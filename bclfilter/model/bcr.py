@@ -6,9 +6,9 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from .graph_conv import GroupedGraphConv
-from .layers import Conv1x1, PointwiseBlock
-from .resnet_block import ResNetBlock
+from bclfilter.model.graph_conv import GroupedGraphConv
+from bclfilter.model.layers import Conv1x1, PointwiseBlock
+from bclfilter.model.resnet_block import ResNetBlock
 
 
 class RecalibrationWeight(nn.Module):

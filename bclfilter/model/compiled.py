@@ -7,8 +7,8 @@ Inductor fuses the element-wise chains that follow every matrix product (instanc
 ReLU + residual add, the k-NN distance assembly, the graph-convolution gathers) into single
 passes over the (B, C, N) tensors, which eager PyTorch runs as separate kernels. Compiling is
 paid once per process and per input shape (``dynamic=None``: torch recompiles once with
-symbolic sizes when a second N arrives, then reuses that graph); see README "Speed" for the
-measured compile times.
+symbolic sizes when a second N arrives, then reuses that graph); docs/speed.md has the
+compile times.
 """
 
 from __future__ import annotations

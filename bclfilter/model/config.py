@@ -91,11 +91,11 @@ class BCLNetConfig:
             No parameters.
         heads: attention heads of BCMA (4).
         reduction: channel reduction r of the BCR global branch (4).
-        inlier_threshold: symmetric epipolar distance (normalised coordinates) below which the
+        inlier_threshold: symmetric epipolar distance (normalized coordinates) below which the
             full-size verification calls a correspondence an inlier (1e-4).
-        eight_point: ``"official"`` (the paper's weighted eight-point on raw normalised
+        eight_point: ``"official"`` (the paper's weighted eight-point on raw normalized
             coordinates; official checkpoints) or ``"conditioned"`` (the same with Hartley's
-            weighted normalisation per image first: ``geometry.weighted_eight_point(...,
+            weighted normalization per image first: ``geometry.weighted_eight_point(...,
             conditioned=True)``). It has no parameters, so either loads any state dict.
         irls_steps: re-solves of that eight-point after the first, each with the network's
             weights times the verification score under the previous estimate

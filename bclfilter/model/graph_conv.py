@@ -27,8 +27,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .layers import bn_affine
-from .precision import float32_region
+from bclfilter.model.layers import bn_affine
+from bclfilter.model.precision import float32_region
 
 #: Rows of the distance matrix computed at once by the chunked k-NN (memory O(chunk * N)).
 KNN_CHUNK_ROWS = 512
@@ -139,19 +139,11 @@ def knn_graph(features: torch.Tensor, k: int) -> torch.Tensor:
         return knn_indices_chunked(_at_least_float32(features), k)
 
 
-#: How :func:`group_sums` gathers: ``"embedding_bag"`` (default) or ``"index_select"`` (the
-#: earlier formulation, kept so that ``benchmarks/gather_ab.py`` can time both side by side).
-GATHER = "embedding_bag"
-
-
 def group_sums(taps: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
     """Sum of the tap rows of every neighbour group: ``out[i] = sum_t taps[rows[i, t]]``.
 
-    ``embedding_bag(mode="sum")`` is exactly this gather-and-sum in one op. ``index_select``
-    followed by ``.sum`` builds the ``(M, s, C)`` tensor and, in backward, copies its expanded
-    gradient before the scatter; the fused op does neither (a v2 training step, N 1000,
-    batch 8, bf16, 1 thread, 1.06x; the eval forward at N 2000 1.09x:
-    ``benchmarks/results/gather_ab_xeon.md``).
+    ``embedding_bag(mode="sum")`` is exactly this gather-and-sum in one op; unlike
+    ``index_select`` + ``sum`` it never builds the ``(M, s, C)`` tensor (docs/decisions.md).
 
     Args:
         taps: ``(R, C)`` tap projections.
@@ -159,9 +151,6 @@ def group_sums(taps: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
     Returns:
         ``(M, C)``, dtype of ``taps``.
     """
-    if GATHER == "index_select":
-        m, s = rows.shape
-        return taps.index_select(0, rows.reshape(-1)).view(m, s, -1).sum(dim=1)
     return F.embedding_bag(rows, taps, mode="sum")
 
 

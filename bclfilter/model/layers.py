@@ -39,7 +39,7 @@ class Conv1x1(nn.Conv1d):
 
 
 def instance_norm(x: torch.Tensor, eps: float = 1e-5) -> torch.Tensor:
-    """InstanceNorm without affine parameters: normalise each channel over the N points.
+    """InstanceNorm without affine parameters: normalize each channel over the N points.
 
     Args:
         x: ``(B, C, N)``.

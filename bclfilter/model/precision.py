@@ -32,11 +32,11 @@ PRECISIONS = ("fp32", "bf16", "auto")
 #: products the kept sets of the shipped weights agree with float32 on 96.7 / 92.8 % (module 0)
 #: and 93.1 / 89.1 % (module 1) of the points on synthetic-v1 / rendered-v1 (guard: >= 98 %;
 #: ``benchmarks/speed.py --guard``), and bfloat16 k-NN distances change neighbours even as a
-#: candidate list for a float32 re-rank (``--knn-check``); README "Speed".
+#: candidate list for a float32 re-rank (``--knn-check``); docs/speed.md.
 AUTO_BF16_INFERENCE = False
 #: Whether ``"auto"`` trains under bfloat16 autocast where supported (``weights_tools.train``).
 #: False until a longer side-by-side run shows it converges like float32: in 100 iterations
-#: (B = 8, N = 500, same data; ``weights_tools/logs/speed_v2/``) the training losses track
+#: (B = 8, N = 500, same data; docs/decisions.md) the training losses track
 #: float32 closely, but validation at step 100 (16 pairs) was F1 0.63 vs 0.70, mAP20 0 vs 0.125.
 AUTO_BF16_TRAINING = False
 

@@ -10,12 +10,12 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from .bcma import BCMA
-from .bcr import BCR
-from .layers import Conv1x1, PointwiseBlock
-from .order_aware import OrderAwareBranch
-from .precision import float32_region
-from .resnet_block import ResNetBlock
+from bclfilter.model.bcma import BCMA
+from bclfilter.model.bcr import BCR
+from bclfilter.model.layers import Conv1x1, PointwiseBlock
+from bclfilter.model.order_aware import OrderAwareBranch
+from bclfilter.model.precision import float32_region
+from bclfilter.model.resnet_block import ResNetBlock
 
 
 class ConsensusStage(nn.Module):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from .layers import Conv1x1, instance_batch_norm
+from bclfilter.model.layers import Conv1x1, instance_batch_norm
 
 
 class ResNetBlock(nn.Module):

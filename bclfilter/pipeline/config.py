@@ -1,0 +1,79 @@
+"""The pipeline's tuning, as one frozen object (``PipelineConfig``).
+
+Every field has the measured default; ``docs/decisions.md`` gives the measurement behind each.
+A caller (a benchmark, an ablation) passes ``PipelineConfig(small_n=64)`` instead of editing
+module state, so two configurations can run side by side in one process.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+__all__ = ["CANDIDATES", "DEFAULT_BACKEND", "PipelineConfig"]
+
+#: The default estimator behind the network's ranking, and what the fallback runs when no
+#: estimator was named.
+DEFAULT_BACKEND = "POSELIB"
+#: The choices of which points a refinement backend sees (``estimate_normalized``).
+CANDIDATES = ("auto", "top", "kept", "verified", "union", "all")
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    """Knobs of ``bclfilter.pipeline`` (all counts are correspondences, ratios of ``N``).
+
+    Unknown keys raise ``TypeError`` (a frozen dataclass); out-of-range values ``ValueError``.
+    """
+
+    #: Fewest verified inliers an accepted estimate has (the five-point minimum).
+    min_inliers: int = 5
+    #: Fewest points handed to a refinement backend before the kept set is used instead.
+    min_candidates: int = 16
+    #: "top" candidates: ``max(N/4, min(N, top_min), top_verified * V)`` best-ranked points,
+    #: ``V`` the points the network's verification accepts.
+    top_min: int = 400
+    top_verified: float = 1.25
+    #: Below this N the estimator sees all points in the network's order and a plain run
+    #: competes with the guided one.
+    small_n: int = 100
+    #: PoseLib's iteration bound behind the network: ``max(max_iters, poselib_max_iters)``.
+    poselib_max_iters: int = 10_000
+    #: Guided-model inlier ratio from which a plain run competes ("any sampler succeeds").
+    high_inlier_ratio: float = 0.6
+    #: Guided-model inlier ratio below which it is suspect; a plain run (PoseLib at
+    #: ``plain_max_iters``) replaces it only with a better MSAC score and at least
+    #: ``low_ratio_margin`` times its inliers.
+    low_inlier_ratio: float = 0.05
+    low_ratio_margin: float = 1.5
+    plain_max_iters: int = 100_000
+    #: For a suspect guided model, PoseLib also runs on the best-ranked ``N/d`` points for
+    #: each ``d`` (at least ``narrow_min``); ``()`` turns it off.
+    narrow_divisors: tuple[int, ...] = (8, 16)
+    narrow_min: int = 64
+    #: The final refit on all points: rounds of PoseLib's Sampson bundle adjustment, Cauchy
+    #: loss at ``refit_scale * threshold``.
+    refit_rounds: int = 2
+    refit_scale: float = 0.25
+
+    def __post_init__(self):
+        counts = ("min_inliers", "min_candidates", "top_min", "small_n", "poselib_max_iters",
+                  "plain_max_iters", "narrow_min", "refit_rounds")
+        for name in counts:
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise ValueError(f"PipelineConfig.{name} must be an integer >= 0, got {v!r}")
+        for name in ("top_verified", "high_inlier_ratio", "low_inlier_ratio",
+                     "low_ratio_margin", "refit_scale"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not v >= 0:
+                raise ValueError(f"PipelineConfig.{name} must be a number >= 0, got {v!r}")
+        divisors = tuple(self.narrow_divisors)
+        if any(isinstance(d, bool) or not isinstance(d, int) or d < 2 for d in divisors):
+            raise ValueError("PipelineConfig.narrow_divisors must be integers >= 2, got "
+                             f"{self.narrow_divisors!r}")
+        object.__setattr__(self, "narrow_divisors", divisors)
+
+    def replace(self, **changes) -> "PipelineConfig":
+        """A copy with ``changes`` applied (unknown keys raise ``TypeError``)."""
+        return dataclasses.replace(self, **changes)
