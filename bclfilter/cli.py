@@ -612,7 +612,7 @@ def main(argv: list[str] | None = None) -> int:
         if isinstance(exc.code, str) and not os.environ.get("BCLFILTER_DEBUG"):
             return _user_error(exc.code)
         raise
-    except (ValueError, TypeError, OSError) as exc:  # bad input reported by the library
+    except (ValueError, TypeError, OSError, ImportError) as exc:  # bad input, a missing extra
         if os.environ.get("BCLFILTER_DEBUG"):
             raise
         return _user_error(exc)

@@ -80,10 +80,17 @@ def _t_shape_ok(t: torch.Tensor) -> bool:
     return (t.ndim >= 1 and t.shape[-1] == 3) or (t.ndim >= 2 and tuple(t.shape[-2:]) == (3, 1))
 
 
+def _as_tensor(x) -> torch.Tensor:
+    # a read-only array (PoseLib's pose, a memory map) is copied: torch warns on sharing it
+    if isinstance(x, np.ndarray) and not x.flags.writeable:
+        x = x.copy()
+    return torch.as_tensor(x)
+
+
 def _to_torch_pair(a: ArrayLike, b: ArrayLike) -> tuple[torch.Tensor, torch.Tensor, bool]:
     """Both inputs as torch (promoted float dtype, the tensor's device); True if both were numpy."""
     as_numpy = not isinstance(a, torch.Tensor) and not isinstance(b, torch.Tensor)
-    ta, tb = torch.as_tensor(a), torch.as_tensor(b)
+    ta, tb = _as_tensor(a), _as_tensor(b)
     device = ta.device if isinstance(a, torch.Tensor) else tb.device
     dtype = torch.promote_types(ta.dtype, tb.dtype)
     if not dtype.is_floating_point:
@@ -100,7 +107,7 @@ def _back(x: torch.Tensor, as_numpy: bool) -> ArrayLike:
 # ----------------------------------------------------------------------------------------------
 
 
-def normalize_keypoints(kp: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
+def normalize_keypoints(kp: ArrayLike, K: ArrayLike) -> ArrayLike:
     """Pixel coordinates to normalized camera coordinates with a general (skewed) ``K``.
 
     Returns the first two entries of ``K^-1 [u v 1]^T`` (no division by the third one, which is
@@ -111,11 +118,12 @@ def normalize_keypoints(kp: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
         K: ``(*, 3, 3)`` intrinsics; leading dims broadcast with those of ``kp``.
 
     Returns:
-        ``(*, N, 2)`` normalized coordinates ``[x y]``.
+        ``(*, N, 2)`` normalized coordinates ``[x y]``; numpy when both inputs are numpy.
 
     Raises:
         ValueError: on a wrong shape, or if ``K`` is singular.
     """
+    kp, K, as_numpy = _to_torch_pair(kp, K)
     if kp.ndim < 2 or kp.shape[-1] != 2:
         raise ValueError(_shape_msg("kp", "(*, N, 2)", kp.shape))
     if K.ndim < 2 or tuple(K.shape[-2:]) != (3, 3):
@@ -128,7 +136,7 @@ def normalize_keypoints(kp: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
             f"got {tuple(kp.shape)} and {tuple(K.shape)}"
         ) from None
     _raise_if_singular(K, "K")
-    return _apply_inverse_intrinsics(kp, K)
+    return _back(_apply_inverse_intrinsics(kp, K), as_numpy)
 
 
 def normalize_correspondences(

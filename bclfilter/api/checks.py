@@ -250,8 +250,7 @@ def normalize_pixels(points: np.ndarray, K: np.ndarray, dist: np.ndarray | None)
         return cv2.undistortPoints(np.ascontiguousarray(points).reshape(-1, 1, 2), K,
                                    dist).reshape(-1, 2).astype(np.float64)
     # the one normalization of the package (bclfilter.geometry), in float64
-    return normalize_keypoints(torch.from_numpy(np.ascontiguousarray(points, np.float64)),
-                               torch.from_numpy(np.asarray(K, np.float64))).numpy()
+    return normalize_keypoints(np.asarray(points, np.float64), np.asarray(K, np.float64))
 
 
 def mean_focal(K1: np.ndarray, K2: np.ndarray) -> float:

@@ -38,6 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from bclfilter.bench.pairs import INLIER_THRESHOLD, Suite, SuitePair, cache_dir
+from bclfilter.geometry import normalize_keypoints
 
 __all__ = [
     "DEFAULT_CONTRAST_THRESHOLD",
@@ -479,12 +480,6 @@ def _ground_truth(x: np.ndarray, pts1, pts2, R, t, K1, K2) -> tuple[np.ndarray, 
     return ys.numpy(), d.numpy()
 
 
-def _normalize(pts: np.ndarray, K: np.ndarray) -> np.ndarray:
-    # (N, 2) pixels -> K^-1 [u v 1], in float64 numpy (bclfilter.geometry's version is torch).
-    h = np.c_[pts, np.ones(len(pts))]
-    return np.linalg.solve(K, h.T).T[:, :2]
-
-
 def make_pair(index: int, scene: Scene, name1: str, name2: str, f1: ImageFeatures,
               f2: ImageFeatures, gap: int, ratio: float | None = None,
               mutual: bool = False) -> ImagePair:
@@ -503,7 +498,8 @@ def make_pair(index: int, scene: Scene, name1: str, name2: str, f1: ImageFeature
     m = match_features(f1, f2, ratio=ratio, mutual=mutual)
     pts1 = f1.keypoints[m["idx1"], :2].astype(np.float64)
     pts2 = f2.keypoints[m["idx2"], :2].astype(np.float64)
-    x = np.c_[_normalize(pts1, c1.K), _normalize(pts2, c2.K)]
+    x = np.c_[normalize_keypoints(pts1, c1.K),
+              normalize_keypoints(pts2, c2.K)]
     ys, d_px = _ground_truth(x, pts1, pts2, R, t, c1.K, c2.K)
     ys32 = ys.astype(np.float32)
     return ImagePair(

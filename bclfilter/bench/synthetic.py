@@ -55,6 +55,8 @@ __all__ = [
     "SyntheticConfig",
     "SyntheticGenerationError",
     "essential_from_motion",
+    "normalize",
+    "sample_fov",
     "generate_pair",
     "generate_pairs",
     "rotation_angle_deg",
@@ -417,9 +419,9 @@ def rotation_angle_deg(R: np.ndarray) -> float:
 
 
 def essential_from_motion(R: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """``E = [t]_x R`` with ``t`` normalized to unit length."""
+    """``E = [t]_x R`` with ``t`` scaled to unit length (``bclfilter.geometry``)."""
     t = np.asarray(t, dtype=np.float64)
-    return _skew(t / np.linalg.norm(t)) @ np.asarray(R, dtype=np.float64)
+    return _geometry.essential_from_pose(np.asarray(R, dtype=np.float64), t / np.linalg.norm(t))
 
 
 def _lin(a: np.ndarray, m: np.ndarray, b: np.ndarray | None = None) -> np.ndarray:
@@ -450,11 +452,9 @@ def symmetric_epipolar_distance(x1: np.ndarray, x2: np.ndarray, E: np.ndarray) -
     return _geometry.symmetric_epipolar_distance(torch.from_numpy(x)[None], E, _EPS)[0].numpy()
 
 
-def _normalize(kp: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """``(N, 2)`` pixels -> normalized (:func:`bclfilter.geometry.normalize_keypoints`)."""
-    kp = torch.from_numpy(np.ascontiguousarray(kp, dtype=np.float64))
-    K = torch.from_numpy(np.ascontiguousarray(K, dtype=np.float64))
-    return _geometry.normalize_keypoints(kp, K).numpy()
+def normalize(kp: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """``(N, 2)`` pixels -> ``(N, 2)`` float64 normalized (``bclfilter.geometry``)."""
+    return _geometry.normalize_keypoints(np.asarray(kp, np.float64), np.asarray(K, np.float64))
 
 
 def _project(X: np.ndarray, K: np.ndarray) -> np.ndarray:
@@ -615,7 +615,7 @@ def _camera_tilt(rng: np.random.Generator, scene: str) -> np.ndarray:
 # ----------------------------------------------------------------------------- cameras
 
 
-def _sample_fov(rng: np.random.Generator, fov_deg_range, sampling: str) -> float:
+def sample_fov(rng: np.random.Generator, fov_deg_range, sampling: str) -> float:
     """A horizontal field of view in radians (one uniform draw for either sampling)."""
     lo, hi = (math.radians(v) for v in fov_deg_range)
     if sampling == "log_focal":  # focal ~ 1 / tan(fov / 2), log-uniform
@@ -628,7 +628,7 @@ def _sample_camera(rng: np.random.Generator, cfg: SyntheticConfig):
     w, h = cfg.image_sizes[int(rng.integers(len(cfg.image_sizes)))]
     if rng.random() < cfg.portrait_prob:
         w, h = h, w
-    fov = _sample_fov(rng, cfg.fov_deg_range, cfg.fov_sampling)
+    fov = sample_fov(rng, cfg.fov_deg_range, cfg.fov_sampling)
     fx = (w / 2.0) / math.tan(fov / 2.0)
     fy = fx * rng.uniform(*cfg.aspect_range)
     off = cfg.principal_offset_frac
@@ -730,7 +730,7 @@ def _backproject(rng, pix, K1, planes: _Planes, depth_range, free_frac):
     """Scene point seen at each pixel of camera 1 (nearest plane hit or a free point)."""
     dmin, dmax = depth_range
     rays = np.empty((len(pix), 3))
-    rays[:, :2] = _normalize(pix, K1)
+    rays[:, :2] = normalize(pix, K1)
     rays[:, 2] = 1.0
     z = planes.ray_cast(np.zeros(3), rays)  # ray z-component is 1, so s == depth
     fi = np.flatnonzero(rng.random(len(pix)) < free_frac)
@@ -895,7 +895,7 @@ def _local_patches(rng, n_local, ckp1, ckp2, K1, K2, E, size1, size2, cfg: Synth
         bad = ~_inside(c2, size2)
         c2[bad] = c2t[bad] - sh[bad]
         c2 = np.clip(c2, 0.0, [w2 - 1.0, h2 - 1.0])
-        lie = symmetric_epipolar_distance(_normalize(c1, K1), _normalize(c2, K2), E) \
+        lie = symmetric_epipolar_distance(normalize(c1, K1), normalize(c2, K2), E) \
             >= cfg.patch_min_ys
         th = rng.uniform(-0.25, 0.25, q)
         s = scale * _loguniform(rng, 0.85, 1.18, q)
@@ -1107,8 +1107,8 @@ def generate_pair(rng: np.random.Generator, config: SyntheticConfig | None = Non
     R, traw = res["R"], res["traw"]
     t = traw / np.linalg.norm(traw)
     E = essential_from_motion(R, t)
-    x1 = _normalize(kp1, res["K1"])
-    x2 = _normalize(kp2, res["K2"])
+    x1 = normalize(kp1, res["K1"])
+    x2 = normalize(kp2, res["K2"])
     ys = symmetric_epipolar_distance(x1, x2, E)
     is_inlier = kind == INLIER
     return CorrespondenceSet(

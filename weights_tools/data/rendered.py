@@ -52,7 +52,7 @@ import cv2
 import numpy as np
 
 from bclfilter.bench.hdf5 import PairRecord
-from bclfilter.bench.synthetic import _normalize, _sample_fov, essential_from_motion, pair_rng, \
+from bclfilter.bench.synthetic import essential_from_motion, normalize, pair_rng, sample_fov, \
     symmetric_epipolar_distance
 
 __all__ = [
@@ -580,7 +580,7 @@ def _look_at(C: np.ndarray, target: np.ndarray, roll: float) -> tuple[np.ndarray
 
 def _sample_K(rng, cfg: RenderConfig) -> np.ndarray:
     w, h = cfg.image_size
-    fov = _sample_fov(rng, cfg.fov_deg_range, cfg.fov_sampling)
+    fov = sample_fov(rng, cfg.fov_deg_range, cfg.fov_sampling)
     f = (w / 2.0) / math.tan(fov / 2.0)
     off = cfg.principal_offset_frac
     cx = (w - 1) / 2.0 + rng.uniform(-off, off) * w
@@ -773,7 +773,7 @@ def _surface_points(kp: np.ndarray, K, Rc, tc, pid, scene: _Scene) -> np.ndarray
     ij = np.clip(np.rint(kp).astype(int), 0, [w - 1, h - 1])
     ids = pid[ij[:, 1], ij[:, 0]]
     X = np.full((len(kp), 3), np.nan)
-    rays = np.column_stack([_normalize(kp, K), np.ones(len(kp))])  # camera frame, z = 1
+    rays = np.column_stack([normalize(kp, K), np.ones(len(kp))])  # camera frame, z = 1
     C = -Rc.T @ tc
     for i in np.unique(ids[ids >= 0]):
         sel = ids == i
@@ -884,7 +884,7 @@ def _try_pair(rng, cfg: RenderConfig, textures, return_images: bool):
     grid = np.stack(np.meshgrid(np.arange(4, w, 16), np.arange(4, h, 16)), -1).reshape(-1, 2)
     zg = zbuf1[grid[:, 1], grid[:, 0]]
     seen = np.isfinite(zg)
-    Xc1 = np.column_stack([_normalize(grid[seen].astype(float), K1), np.ones(seen.sum())])
+    Xc1 = np.column_stack([normalize(grid[seen].astype(float), K1), np.ones(seen.sum())])
     Xw_grid = (Xc1 * zg[seen, None]) @ R1 + C1
     why = "no camera 2 draw"
     # overlap = fraction of view 1's grid seen by view 2; of its surface pixels for an object
@@ -919,7 +919,7 @@ def _try_pair(rng, cfg: RenderConfig, textures, return_images: bool):
     baseline = float(np.linalg.norm(t_raw))
     t = t_raw / baseline
     E = essential_from_motion(R, t)
-    x1, x2 = _normalize(kp1, K1), _normalize(kp2, K2)
+    x1, x2 = normalize(kp1, K1), normalize(kp2, K2)
     ys = symmetric_epipolar_distance(x1, x2, E)
     # diagnosis: where the surface point seen at kp1 lands in view 2 (occlusion-tested)
     Xw = _surface_points(kp1, K1, R1, t1, pid1, scene)
