@@ -4,12 +4,12 @@ The v2 target asks for 64,000 training pairs per hour, 4x v1's 16,000. This scri
 of that gap code could ever close on the machine at hand. It counts the floating-point work
 of one training step and divides the machine's measured matrix-product rate by it:
 
-* **work**: ``speed.py``'s FLOP counter (``torch.utils.flop_counter``) around the forward, the
+* **work**: ``bclfilter.bench.speed``'s FLOP counter (``torch.utils.flop_counter``) around the forward, the
   paper's loss and the backward of the v2 run's network (conditioned eight-point), batch B of generated
   pairs at each N. Only matrix products and convolutions are counted: the k-NN's distance
   products are among them, its top-k and the gathers are not. So the count is a lower bound
   on the step's work.
-* **rate**: ``speed.py``'s float32 (and bfloat16) ``torch.mm`` GFLOP/s on one thread, for
+* **rate**: ``bclfilter.bench.speed``'s float32 (and bfloat16) ``torch.mm`` GFLOP/s on one thread, for
   1024^3, the k-NN distance product and the per-point layer at N = 2000; the best of the three.
 * **bound**: ``procs * rate / work per pair``, in pairs per hour at each N and averaged
   over the run's N distribution (log-uniform in ``--n-range``, mean time per pair).
@@ -30,8 +30,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))   # its sibling script
-from speed import _count, _measure_matmul  # noqa: E402
+from bclfilter.bench.speed import count_matmul_flops, measure_matmul  # noqa: E402
 
 from weights_tools.data.mix import MixConfig, sample_v2_batch
 from weights_tools.loss import BCLNetLoss
@@ -51,12 +50,12 @@ def step_flops(model: BCLNet, n: int, batch: int, rng: np.random.Generator) -> i
     def step() -> None:
         loss, _ = loss_fn(model(xs), ys, virt, 1000)
         loss.backward()
-    return _count(step)["total"]
+    return count_matmul_flops(step)["total"]
 
 
 def mm_rates(budget_s: float = 2.0) -> dict[str, float]:
     """One-thread ``torch.mm`` GFLOP/s, ``"<dtype> <shape name> MxKxN"`` -> rate."""
-    r = _measure_matmul({"threads": 1, "size": 1024, "repeats": 3, "budget_s": budget_s})
+    r = measure_matmul({"threads": 1, "size": 1024, "repeats": 3, "budget_s": budget_s})
     return {f"{dtype} {name} {'x'.join(map(str, v['shape']))}": v["gflops_per_s"]
             for dtype, key in (("fp32", "matmul"), ("bf16", "matmul_bf16"))
             for name, v in r[key].items()}

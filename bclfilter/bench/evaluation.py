@@ -9,9 +9,9 @@ import torch
 
 from bclfilter.geometry import pose_error_deg, recover_pose
 from bclfilter.bench.metrics import classification_prf, summarize
+from bclfilter.bench.pairs import INLIER_THRESHOLD
 from bclfilter.model import BCLNet
 
-INLIER_THRESHOLD = 1e-4
 
 
 def network_only_pose(E_hat: np.ndarray, x: np.ndarray, residuals: np.ndarray

@@ -45,6 +45,9 @@ from pathlib import Path
 
 import numpy as np
 
+from bclfilter.bench.metrics import FAILED_ERR_R_DEG, FAILED_ERR_T_DEG
+from bclfilter.bench.pairs import INLIER_THRESHOLD
+
 __all__ = [
     "DEFAULT_METHODS",
     "METHODS",
@@ -57,9 +60,7 @@ __all__ = [
     "run_from_args",
 ]
 
-INLIER_THRESHOLD = 1e-4
 RANDOM_WEIGHTS_LABEL = "BCLNet (RANDOM WEIGHTS)"
-FAILED_ERR_R, FAILED_ERR_T = 180.0, 90.0
 ALL_BUCKET = "all"
 
 
@@ -97,7 +98,7 @@ def _failure(error: str | None, n: int, gt: np.ndarray, ms: float) -> dict:
     from bclfilter.bench.metrics import classification_prf
 
     p, r, f = classification_prf(np.zeros(n, bool), gt)
-    return {"err_R": FAILED_ERR_R, "err_t": FAILED_ERR_T, "precision": p, "recall": r,
+    return {"err_R": FAILED_ERR_R_DEG, "err_t": FAILED_ERR_T_DEG, "precision": p, "recall": r,
             "f1": f, "ms": ms, "failed": True, "error": error, "fallback": None,
             "num_inliers": 0}
 

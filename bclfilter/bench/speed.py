@@ -431,7 +431,7 @@ def knn_bf16_check(n: int = 2000, pairs: int = 2, weights: str | None = None
     return md, {"rows": rows, "miss": miss}
 
 
-def _measure_matmul(spec: dict[str, Any]) -> dict[str, Any]:
+def measure_matmul(spec: dict[str, Any]) -> dict[str, Any]:
     """``torch.mm`` throughput (GFLOP/s, median) for a square and the model's shapes, float32
     (``matmul``) and bfloat16 (``matmul_bf16``: AMX-BF16 / AVX512-BF16 where the CPU has
     them)."""
@@ -462,7 +462,7 @@ def _measure_matmul(spec: dict[str, Any]) -> dict[str, Any]:
     return {"matmul": out, "matmul_bf16": out_bf16}
 
 
-def _count(fn: Callable[[], None]) -> dict[str, Any]:
+def count_matmul_flops(fn: Callable[[], None]) -> dict[str, Any]:
     """FLOPs of ``fn()``: total, k-NN distance products, and per aten op."""
     from torch.utils.flop_counter import FlopCounterMode
 
@@ -506,7 +506,7 @@ def _count_flops(spec: dict[str, Any]) -> dict[str, Any]:
         def fn() -> None:
             with torch.no_grad():
                 model(x)
-        return _count(fn)
+        return count_matmul_flops(fn)
 
     def train(impl: str, n: int, b: int):
         model = models[impl].train()
@@ -514,7 +514,7 @@ def _count_flops(spec: dict[str, Any]) -> dict[str, Any]:
 
         def fn() -> None:
             _scalar_loss(model(x)).backward()
-        res = _count(fn)
+        res = count_matmul_flops(fn)
         model.zero_grad(set_to_none=True)
         return res
 
@@ -574,7 +574,7 @@ def _measure_cuda(spec: dict[str, Any]) -> dict[str, Any]:
 def _run_spec(spec: dict[str, Any]) -> dict[str, Any]:
     kind = spec["kind"]
     if kind == "matmul":
-        return _measure_matmul(spec)
+        return measure_matmul(spec)
     if kind == "flops":
         return _count_flops(spec)
     if kind == "cuda":
