@@ -592,7 +592,7 @@ def _export(args: argparse.Namespace) -> int:
     _say(f"bclfilter export: {args.format} ({args.precision}) written to {out} in "
          f"{time.perf_counter() - t0:.0f} s; inputs x (B, N, 4), outputs kept (B, N2), "
          f"weights (B, N2) (N2 = config.kept_sizes(N)[1]); open it with "
-         f"bclfilter.load_exported({str(out)!r})")
+         f"bclfilter.export.load_exported({str(out)!r})")
     return 0
 
 

@@ -1,8 +1,9 @@
 """Export BCLNet to ONNX or TorchScript with a dynamic number of correspondences.
 
     bclfilter export --format onnx --out bclnet.onnx            # the command line
-    bclfilter.export_model("bclnet.onnx", format="onnx")        # the same from Python
-    model = bclfilter.load_exported("bclnet.onnx")              # onnxruntime behind it
+    from bclfilter.export import export_model, load_exported
+    export_model("bclnet.onnx", format="onnx")                  # the same from Python
+    model = load_exported("bclnet.onnx")                        # onnxruntime behind it
     E, mask = bclfilter.find_essential_bcl(p1, p2, K, model=model)
 
 The exported graph is the network up to, and not including, the weighted eight-point: its
@@ -252,7 +253,7 @@ class ExportedBCLNet:
             meta = extra["bclfilter.json"]
         if not meta:
             raise ValueError(f"{self.path} carries no bclfilter export metadata; write it with "
-                             f"bclfilter export / bclfilter.export_model")
+                             f"bclfilter export / bclfilter.export.export_model")
         meta = json.loads(meta)
         self.config = BCLNetConfig.from_dict(meta["config"])
         self.precision = meta["precision"]

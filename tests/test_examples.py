@@ -1,4 +1,5 @@
-"""Every example runs offline, with or without trained weights, in well under a minute.
+"""Every example runs offline, with or without trained weights, in well under a minute
+(subprocesses: marked slow).
 
 Without weights each example runs in its own subprocess (the fallback path, reported). With a
 weights file (random values: the network path) all of them run in ONE subprocess, one after the
@@ -39,6 +40,7 @@ def test_every_example_is_tested():
     assert sorted(p.name for p in EXAMPLES.glob("*.py")) == sorted(CASES)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(CASES))
 def test_example_runs_without_weights(name, tmp_path):
     args, expected = CASES[name]
@@ -56,6 +58,7 @@ def test_example_runs_without_weights(name, tmp_path):
     assert NO_WEIGHTS in out.stdout.lower()  # the fallback is reported, not hidden
 
 
+@pytest.mark.slow
 def test_examples_run_with_a_weights_file(tmp_path):
     import torch
 

@@ -1,5 +1,7 @@
-"""ONNX / TorchScript export on the shipped weights: dynamic N (and B), the exported graph
-equal to the eager model at N = 300 and 1500, load_exported behind find_essential_bcl, CLI."""
+"""bclfilter.export: ONNX / TorchScript export on the shipped weights: dynamic N (and B), the
+exported graph equal to the eager model at N = 300 and 1500, load_exported behind
+find_essential_bcl, the CLI. Building the files takes minutes: every test that builds or reads
+one is marked slow."""
 
 import subprocess
 import sys
@@ -9,7 +11,7 @@ import pytest
 import torch
 
 import bclfilter
-from bclfilter.data.synthetic import SyntheticConfig, generate_pairs
+from bclfilter.bench.synthetic import SyntheticConfig, generate_pairs
 from bclfilter.export import OUTPUT_NAMES, export_model, load_exported
 from bclfilter.geometry import sampson_distance
 
@@ -17,8 +19,8 @@ NS = (300, 1500)
 
 
 @pytest.fixture(scope="module")
-def model():
-    return bclfilter.load_model()
+def model(shipped_model):
+    return shipped_model
 
 
 @pytest.fixture(scope="module")
@@ -97,7 +99,7 @@ def _check_against_eager(exported, model, scenes):
                 # the threshold may flip, and few of them.
                 flipped = (m0 != m1).ravel()
                 assert flipped.mean() <= 0.05, (n, flipped.sum())
-                # squared Sampson distance in normalised units, then pixels via the focal
+                # squared Sampson distance in normalized units, then pixels via the focal
                 d2 = sampson_distance(x.double(), torch.from_numpy(E0)[None])[0].numpy()
                 d_px = np.sqrt(d2) * p.K1[0, 0]
                 assert np.all((d_px[flipped] > 0.5) & (d_px[flipped] < 2.0)), d_px[flipped]
@@ -105,12 +107,14 @@ def _check_against_eager(exported, model, scenes):
                 np.testing.assert_array_equal(m0, m1)
 
 
+@pytest.mark.slow
 def test_torchscript_export_is_dynamic_in_n_and_equals_eager(torchscript_file, model, scenes):
     exported = load_exported(torchscript_file)
     assert exported.exported_format == "torchscript" and exported.config == model.config
     _check_against_eager(exported, model, scenes)
 
 
+@pytest.mark.slow
 def test_onnx_export_is_dynamic_in_n_and_equals_eager(onnx_file, model, scenes):
     import onnx
 
@@ -132,6 +136,7 @@ def test_onnx_export_is_dynamic_in_n_and_equals_eager(onnx_file, model, scenes):
     np.testing.assert_array_equal(out["inliers"].numpy(), m[:, 0] > 0)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("fmt", ["torchscript", "onnx"])
 def test_min_kept_floor_stays_dynamic_in_the_exported_graph(tmp_path, fmt):
     """One file, every N: under a min_kept floor the kept sizes follow config.kept_sizes on
@@ -157,42 +162,21 @@ def test_min_kept_floor_stays_dynamic_in_the_exported_graph(tmp_path, fmt):
         assert len(set(kept[0].tolist()) ^ set(ref.tolist())) <= 2   # a tie at the cut
 
 
-def test_export_arguments_and_foreign_files(tmp_path, model):
+def test_export_arguments_are_checked_first(tmp_path, model):
     with pytest.raises(ValueError, match="format"):
         export_model(tmp_path / "a", format="tflite", model=model)
     with pytest.raises(ValueError, match="precision"):
         export_model(tmp_path / "a", format="torchscript", model=model, precision="int8")
     with pytest.raises(ValueError, match="opset"):
         export_model(tmp_path / "a", format="onnx", model=model, opset=13)
-    foreign = tmp_path / "foreign.pt"
-    torch.jit.save(torch.jit.script(torch.nn.Linear(2, 2)), str(foreign))
-    with pytest.raises(ValueError, match="no bclfilter export metadata"):
-        load_exported(foreign)
+    assert not (tmp_path / "a").exists()
     with pytest.raises(FileNotFoundError):
         load_exported(tmp_path / "missing.onnx")
 
 
-def test_version_flag(capsys):
-    from bclfilter.cli import main
-
-    with pytest.raises(SystemExit) as exc:
-        main(["--version"])
-    assert exc.value.code == 0
-    assert capsys.readouterr().out.strip() == f"bclfilter {bclfilter.__version__}"
-
-
-def test_typed_call_forms_and_top_level_names():
-    import typing
-    from pathlib import Path
-
-    if hasattr(typing, "get_overloads"):  # Python >= 3.11
-        forms = typing.get_overloads(bclfilter.find_essential_bcl)
-        names = {tuple(f.__code__.co_varnames[2:4]) for f in forms}
-        assert names == {("cameraMatrix", "method"), ("focal", "pp"),
-                         ("cameraMatrix1", "distCoeffs1"), ("cameraMatrix1", "cameraMatrix2")}
-        assert len(forms) == 8  # each with return_info False / True
-    assert (Path(bclfilter.__file__).parent / "py.typed").is_file()
-    for name in ("BCLFilterWarning", "find_essential_torch", "load_exported", "export_model",
-                 "estimate_relative_pose"):
-        assert name in bclfilter.__all__ and hasattr(bclfilter, name)
-    assert issubclass(bclfilter.BCLFilterWarning, UserWarning)
+@pytest.mark.slow
+def test_a_foreign_torchscript_file_is_refused(tmp_path):
+    foreign = tmp_path / "foreign.pt"
+    torch.jit.save(torch.jit.script(torch.nn.Linear(2, 2)), str(foreign))
+    with pytest.raises(ValueError, match="no bclfilter export metadata"):
+        load_exported(foreign)

@@ -31,12 +31,13 @@ from hypothesis.extra import numpy as hnp
 
 import bclfilter
 from bclfilter import BCLFilter, BCLNetConfig, WeightsError, cli, load_model
-from bclfilter.api import BCLFilterWarning
+from bclfilter.api.core import BCLFilterWarning
 from bclfilter.weights import DEFAULT_WEIGHTS, ENV_VAR
+from tests.helpers import K0
+from tests.helpers import pixel_scene as make_scene
 
 FAST = 10
 LONG = int(os.environ.get("BCLFILTER_FUZZ_EXAMPLES", "300"))
-K0 = np.array([[700.0, 0, 320], [0, 700, 240], [0, 0, 1]])
 TALLY = collections.Counter()
 _MODEL = []
 _TMP = Path(tempfile.mkdtemp(prefix="bclfilter_fuzz_"))
@@ -120,33 +121,6 @@ def check_outcome(call, *, degenerate=False, n=None):
         assert warned, "degenerate data accepted without a warning"
     TALLY["well-formed:warned" if warned else "well-formed"] += 1
     return out
-
-
-def rotation(axis, deg):
-    axis = np.asarray(axis, float)
-    return cv2.Rodrigues(axis / (np.linalg.norm(axis) + 1e-12) * np.radians(deg))[0]
-
-
-def make_scene(seed, n, outliers, kind="general", noise=0.3):
-    rng = np.random.default_rng(seed)
-    X = np.c_[rng.uniform(-3, 3, (n, 2)), rng.uniform(4, 12, n)]
-    if kind == "coplanar":
-        X[:, 2] = 8.0 + 0.3 * X[:, 0]
-    R = rotation(rng.normal(size=3), rng.uniform(1, 15))
-    t = rng.normal(size=3) * (0.0 if kind in ("rotation", "same") else 1.0)
-    h1, h2 = X @ K0.T, (X @ R.T + t) @ K0.T
-    p1 = h1[:, :2] / h1[:, 2:]
-    p2 = p1.copy() if kind == "same" else h2[:, :2] / h2[:, 2:]
-    if kind != "same":
-        p2 = p2 + rng.normal(0, noise, p2.shape)
-    if kind == "identical":
-        p1 = np.tile(p1[:1], (n, 1))
-    if kind == "collinear":
-        s = rng.uniform(0, 1, (n, 1))
-        p1 = np.c_[40 + 500 * s, 30 + 400 * s]
-    bad = rng.random(n) < outliers
-    p2[bad] = rng.uniform([0, 0], [640, 480], (int(bad.sum()), 2))
-    return p1, p2, R, t
 
 
 # --------------------------------------------------------------------- hostile array values
@@ -299,7 +273,7 @@ test_find_essential_overloads, test_find_essential_overloads_long = find_essenti
       outliers=st.sampled_from([0.0, 0.2, 0.5]),
       refine=st.sampled_from(["magsac", "prosac", "ransac", "poselib", None]))
 def degenerate_geometry(seed, n, kind, outliers, refine):
-    p1, p2, R, t = make_scene(seed, n, outliers, kind)
+    p1, p2, _, R, t = make_scene(seed, n, outliers, kind)
     out = check_outcome(lambda: bclfilter.find_essential_bcl(p1, p2, K0, model=model(),
                                                              refine=refine, return_info=True),
                         degenerate=kind in ("identical", "collinear", "same", "rotation"), n=n)

@@ -1,4 +1,4 @@
-"""Tests for bclfilter.geometry on seeded synthetic two-view scenes."""
+"""bclfilter.geometry on seeded synthetic two-view scenes (tests/helpers.py)."""
 
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ from kornia.geometry.epipolar import essential_from_Rt, symmetrical_epipolar_dis
 
 from bclfilter.geometry import (
     essential_from_pose,
+    essential_projection,
     normalize_correspondences,
     normalize_keypoints,
     pose_error_deg,
@@ -21,53 +22,13 @@ from bclfilter.geometry import (
     virtual_correspondences,
     weighted_eight_point,
 )
+from tests.helpers import normalized_scene, normalized_scene_batch, rotation
+from tests.helpers import scene_with_uniform_outliers as two_view_with_outliers
 
 DEVICES = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
 
 K_SIMPLE = np.array([[500.0, 0.0, 320.0], [0.0, 400.0, 240.0], [0.0, 0.0, 1.0]])
 K_SKEW = np.array([[500.0, 20.0, 320.0], [0.0, 400.0, 240.0], [0.0, 0.0, 1.0]])
-
-
-# ----------------------------------------------------------------------------------------------
-# synthetic scenes
-# ----------------------------------------------------------------------------------------------
-
-
-def rotation(axis, angle_deg: float) -> np.ndarray:
-    axis = np.asarray(axis, dtype=np.float64)
-    rvec = axis / np.linalg.norm(axis) * np.deg2rad(angle_deg)
-    return cv2.Rodrigues(rvec)[0]
-
-
-def make_scene(rng: np.random.Generator, n: int):
-    """Random relative pose and n noise-free normalised correspondences, in front of both cameras.
-
-    Returns R (3, 3), t (3,), x1 (n, 2), x2 (n, 2), all float64 numpy, with X2 = R X1 + t.
-    """
-    R = rotation(rng.normal(size=3), rng.uniform(5.0, 20.0))
-    # mostly sideways motion: epipoles far outside the [-1, 1]^2 region
-    t = np.array([1.0, rng.uniform(-0.3, 0.3), rng.uniform(-0.1, 0.1)])
-    t = t / np.linalg.norm(t)
-    z = rng.uniform(4.0, 8.0, size=n)
-    X1 = np.stack([rng.uniform(-2, 2, n) * z / 4, rng.uniform(-2, 2, n) * z / 4, z], axis=-1)
-    X2 = X1 @ R.T + t
-    assert (X2[:, 2] > 0).all()
-    return R, t, X1[:, :2] / X1[:, 2:], X2[:, :2] / X2[:, 2:]
-
-
-def batch_scenes(seed: int, B: int, n: int, dtype=torch.float64, device="cpu"):
-    rng = np.random.default_rng(seed)
-    Rs, ts, xs = [], [], []
-    for _ in range(B):
-        R, t, x1, x2 = make_scene(rng, n)
-        Rs.append(R)
-        ts.append(t)
-        xs.append(np.concatenate([x1, x2], axis=-1))
-
-    def to(a):
-        return torch.as_tensor(np.stack(a), dtype=dtype, device=device)
-
-    return to(Rs), to(ts), to(xs)
 
 
 def unit(E: torch.Tensor) -> torch.Tensor:
@@ -100,7 +61,7 @@ def explicit_episym(x: np.ndarray, E: np.ndarray, eps: float = 1e-15) -> np.ndar
 
 
 # ----------------------------------------------------------------------------------------------
-# normalisation
+# normalization
 # ----------------------------------------------------------------------------------------------
 
 
@@ -148,7 +109,7 @@ def test_normalize_batched_and_broadcast(B, N):
 @pytest.mark.parametrize("device", DEVICES)
 def test_normalize_correspondences_different_cameras(device):
     rng = np.random.default_rng(1)
-    _, _, x1, x2 = make_scene(rng, 30)
+    _, _, x1, x2 = normalized_scene(rng, 30)
     K1 = K_SIMPLE
     K2 = np.array([[800.0, 5.0, 400.0], [0.0, 780.0, 300.0], [0.0, 0.0, 1.0]])
     kp1 = np.concatenate([x1, np.ones((30, 1))], -1) @ K1.T
@@ -183,7 +144,7 @@ def test_singular_K_raises():
 @pytest.mark.parametrize("B", [1, 3])
 @pytest.mark.parametrize("N", [8, 50, 500])
 def test_eight_point_exact_noise_free(B, N):
-    R, t, x = batch_scenes(10 + N + B, B, N)
+    R, t, x = normalized_scene_batch(10 + N + B, B, N)
     E = weighted_eight_point(x, torch.ones(B, N, dtype=x.dtype))
     assert E.shape == (B, 3, 3) and E.dtype == torch.float64
     torch.testing.assert_close(torch.linalg.norm(E, dim=(-2, -1)), torch.ones(B, dtype=x.dtype))
@@ -192,14 +153,14 @@ def test_eight_point_exact_noise_free(B, N):
 
 @pytest.mark.parametrize("device", DEVICES)
 def test_eight_point_float32(device):
-    R, t, x = batch_scenes(3, 2, 200, dtype=torch.float32, device=device)
+    R, t, x = normalized_scene_batch(3, 2, 200, dtype=torch.float32, device=device)
     E = weighted_eight_point(x, torch.ones(2, 200, device=device))
     assert E.dtype == torch.float32 and E.device == x.device
     assert sign_free_err(E, essential_from_pose(R, t)) < 1e-2
 
 
 def test_eight_point_zero_weight_outliers():
-    R, t, x = batch_scenes(4, 2, 100)
+    R, t, x = normalized_scene_batch(4, 2, 100)
     g = torch.Generator().manual_seed(4)
     outliers = torch.rand(2, 100, generator=g) < 0.4
     x = x.clone()
@@ -215,7 +176,7 @@ def test_eight_point_zero_weight_outliers():
 def test_eight_point_is_the_official_formulation():
     """Weights enter M = X^T diag(w) X as given (even negative), design-row order as documented."""
     rng = np.random.default_rng(5)
-    _, _, x1, x2 = make_scene(rng, 40)
+    _, _, x1, x2 = normalized_scene(rng, 40)
     x = np.concatenate([x1, x2], -1) + rng.normal(scale=1e-2, size=(40, 4))
     w = rng.uniform(-0.2, 1.0, size=40)
     a1, b1, a2, b2 = x.T
@@ -224,13 +185,13 @@ def test_eight_point_is_the_official_formulation():
     E_ref = torch.as_tensor((e / np.linalg.norm(e)).reshape(3, 3))[None]
     E = weighted_eight_point(torch.as_tensor(x)[None], torch.as_tensor(w)[None])
     assert sign_free_err(E, E_ref) < 1e-9
-    # no weight normalisation inside: scaling all weights does not change the result
+    # no weight normalization inside: scaling all weights does not change the result
     E2 = weighted_eight_point(torch.as_tensor(x)[None], 7.0 * torch.as_tensor(w)[None])
     assert sign_free_err(E2, E) < 1e-9
 
 
 def test_eight_point_matches_opencv():
-    _, _, x = batch_scenes(6, 1, 50)
+    _, _, x = normalized_scene_batch(6, 1, 50)
     xn = x[0].numpy()
     E_cv, _ = cv2.findEssentialMat(
         xn[:, :2], xn[:, 2:], np.eye(3), method=cv2.RANSAC, prob=0.999, threshold=1e-6
@@ -265,7 +226,7 @@ def test_symmetric_distance_by_hand(dtype):
 @pytest.mark.parametrize("B,N", [(1, 8), (3, 50)])
 @pytest.mark.parametrize("device", DEVICES)
 def test_distances_zero_on_true_correspondences(B, N, device):
-    R, t, x = batch_scenes(7, B, N, device=device)
+    R, t, x = normalized_scene_batch(7, B, N, device=device)
     E = essential_from_pose(R, t)
     d = symmetric_epipolar_distance(x, E)
     s = sampson_distance(x, E)
@@ -319,7 +280,7 @@ def test_sampson_vs_symmetric():
 
 
 def test_essential_from_pose_forms_and_kornia():
-    R, t, x = batch_scenes(11, 3, 20)
+    R, t, x = normalized_scene_batch(11, 3, 20)
     E = essential_from_pose(R, t)
     assert E.shape == (3, 3, 3)
     torch.testing.assert_close(essential_from_pose(R, t[..., None]), E)
@@ -334,6 +295,30 @@ def test_essential_from_pose_forms_and_kornia():
     assert residual.abs().max() < 1e-12
     # a single pose, unbatched
     torch.testing.assert_close(essential_from_pose(R[0], t[0]), E[0])
+    # numpy in, numpy out, the same matrices
+    E_np = essential_from_pose(R.numpy(), t.numpy())
+    assert isinstance(E_np, np.ndarray)
+    np.testing.assert_allclose(E_np, E.numpy(), atol=1e-15)
+
+
+def test_essential_projection_is_the_nearest_unit_essential_matrix():
+    R, t, _ = normalized_scene_batch(17, 2, 8)
+    E = essential_from_pose(R, t)
+    g = torch.Generator().manual_seed(17)
+    noisy = 3.0 * E + 0.01 * torch.randn(E.shape, generator=g, dtype=E.dtype)
+    P = essential_projection(noisy)
+    assert P.shape == (2, 3, 3) and P.dtype == torch.float64
+    s = torch.linalg.svdvals(P)
+    torch.testing.assert_close(s, torch.tensor([[1.0, 1.0, 0.0]] * 2, dtype=E.dtype) / 2 ** 0.5,
+                               atol=1e-12, rtol=0)
+    assert sign_free_err(P, E) < 1e-2                      # close to the matrix it came from
+    torch.testing.assert_close(essential_projection(P), P)  # essential already: unchanged
+    # numpy comes back as float64 numpy; shapes are checked
+    P_np = essential_projection(noisy[0].numpy().astype(np.float32))
+    assert isinstance(P_np, np.ndarray) and P_np.dtype == np.float64
+    np.testing.assert_allclose(P_np, P[0].numpy(), atol=1e-6)
+    with pytest.raises(ValueError, match=r"\(\*, 3, 3\)"):
+        essential_projection(np.eye(2))
 
 
 def test_rotation_error_known_angle():
@@ -384,7 +369,7 @@ def test_pose_error():
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
 def test_recover_pose_noise_free(dtype):
     rng = np.random.default_rng(12)
-    R_gt, t_gt, x1, x2 = make_scene(rng, 100)
+    R_gt, t_gt, x1, x2 = normalized_scene(rng, 100)
     E = essential_from_pose(torch.as_tensor(R_gt), torch.as_tensor(t_gt)).numpy()
     E = -E / np.linalg.norm(E)  # scale and sign of E do not matter
     R, t, inl, n_good = recover_pose(E.astype(dtype), x1.astype(dtype), x2.astype(dtype))
@@ -398,7 +383,7 @@ def test_recover_pose_noise_free(dtype):
 
 def test_recover_pose_with_mask():
     rng = np.random.default_rng(13)
-    R_gt, t_gt, x1, x2 = make_scene(rng, 50)
+    R_gt, t_gt, x1, x2 = normalized_scene(rng, 50)
     E = essential_from_pose(torch.as_tensor(R_gt), torch.as_tensor(t_gt)).numpy()
     mask = np.arange(50) % 3 != 0
     R, _, inl, n_good = recover_pose(E, x1, x2, mask=mask)
@@ -409,7 +394,7 @@ def test_recover_pose_with_mask():
 
 def test_virtual_correspondences():
     rng = np.random.default_rng(14)
-    R, t, _, _ = make_scene(rng, 8)
+    R, t, _, _ = normalized_scene(rng, 8)
     E = essential_from_pose(torch.as_tensor(R), torch.as_tensor(t)).numpy()
     v = virtual_correspondences(E)
     assert v.shape == (400, 4) and v.dtype == np.float32
@@ -479,7 +464,7 @@ def test_gradcheck_symmetric_distance():
 def test_gradcheck_weighted_eight_point():
     # noisy correspondences keep the two smallest eigenvalues of M apart (well-conditioned);
     # E E^T-style outer product of the 9-vector removes the arbitrary eigenvector sign
-    _, _, x = batch_scenes(16, 2, 12)
+    _, _, x = normalized_scene_batch(16, 2, 12)
     g = torch.Generator().manual_seed(16)
     x = (x + 0.02 * torch.randn(x.shape, generator=g, dtype=x.dtype)).requires_grad_()
     w = (0.5 + torch.rand(2, 12, generator=g, dtype=x.dtype)).requires_grad_()
@@ -494,8 +479,6 @@ def test_gradcheck_weighted_eight_point():
 def test_conditioned_eight_point_recovers_true_E_and_beats_official_on_narrow_fov():
     """Hartley-conditioned weighted eight-point: exact on noiseless points, and on noisy
     narrow-FOV points closer to the true E than the official formulation with the same weights."""
-    from bclfilter.geometry import essential_from_pose, weighted_eight_point
-
     g = torch.Generator().manual_seed(3)
     R = torch.tensor(cv2.Rodrigues(np.array([0.05, -0.2, 0.03]))[0], dtype=torch.float64)
     t = torch.tensor([0.9, 0.1, 0.3], dtype=torch.float64)
@@ -520,31 +503,13 @@ def test_conditioned_eight_point_recovers_true_E_and_beats_official_on_narrow_fo
         err(weighted_eight_point(noisy, w)) * 0.8
 
 
-def _two_view_with_outliers(seed=5, n_in=200, n_out=100):
-    """Noiseless inliers of a known E plus uniform outliers, float64, and the unit true E."""
-    from bclfilter.geometry import essential_from_pose
-
-    g = torch.Generator().manual_seed(seed)
-    R = torch.tensor(cv2.Rodrigues(np.array([0.02, 0.15, -0.04]))[0], dtype=torch.float64)
-    t = torch.tensor([1.0, 0.05, 0.2], dtype=torch.float64)
-    E_true = essential_from_pose(R[None], t[None])[0]
-    X = torch.cat([torch.rand(n_in, 2, generator=g, dtype=torch.float64) * 2 - 1,
-                   torch.rand(n_in, 1, generator=g, dtype=torch.float64) * 4 + 4], dim=1)
-    x1 = X[:, :2] / X[:, 2:]
-    Xc = X @ R.T + t
-    x2 = Xc[:, :2] / Xc[:, 2:]
-    outl = torch.rand(n_out, 4, generator=g, dtype=torch.float64) * 0.5 - 0.25
-    x = torch.cat([torch.cat([x1, x2], dim=1), outl])[None]
-    return x, E_true / E_true.norm()
-
-
 def test_reweighted_eight_point_rejects_weighted_outliers_and_reduces_to_one_solve():
     """With 11 % of the weight on outliers (a third of the points at a quarter of the inliers'
     weight, a selective but imperfect network) one solve is far off; the re-solves with falling
     thresholds (the network's verification score) recover E; no thresholds = one solve."""
-    from bclfilter.geometry import reweighted_eight_point, weighted_eight_point
+    from bclfilter.geometry import reweighted_eight_point
 
-    x, E_true = _two_view_with_outliers()
+    x, E_true = two_view_with_outliers()
     w = torch.ones(1, x.shape[1], dtype=torch.float64)
     w[0, 200:] = 0.25
 
@@ -564,7 +529,7 @@ def test_reweighted_eight_point_rejects_weighted_outliers_and_reduces_to_one_sol
 def test_reweighted_eight_point_is_differentiable():
     from bclfilter.geometry import reweighted_eight_point
 
-    x, _ = _two_view_with_outliers(n_in=40, n_out=10)
+    x, _ = two_view_with_outliers(n_in=40, n_out=10)
     w = torch.rand(1, x.shape[1], dtype=torch.float64, requires_grad=True)
     E = reweighted_eight_point(x, w, (1e-4, 1e-5), conditioned=True)
     (E[0, 0, 1] * E[0, 1, 0]).backward()

@@ -1,10 +1,13 @@
-"""The README's "Interop and export" Python blocks run as they stand, in order, offline."""
+"""The README's "Interop and export" Python blocks run as they stand, in order, offline (a
+subprocess that exports the network: marked slow)."""
 
 import os
 import re
 import subprocess
 import sys
 from pathlib import Path
+
+import pytest
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 NAMES = ["setup", "torch", "matchers", "pose", "export"]
@@ -20,6 +23,7 @@ def test_the_snippets_are_there():
     assert list(_snippets()) == NAMES
 
 
+@pytest.mark.slow
 def test_the_snippets_run(tmp_path):
     code = "\n".join(f"# --- {name}\n{body}" for name, body in _snippets().items())
     code += "\nprint('README snippets ran')\n"

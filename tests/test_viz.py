@@ -1,3 +1,5 @@
+"""bclfilter.viz: match drawings colour kept / kept-outlier / rejected matches."""
+
 import numpy as np
 import pytest
 from matplotlib.collections import LineCollection
@@ -6,7 +8,8 @@ from matplotlib.colors import to_rgba
 from bclfilter import viz
 
 
-def _scene(n=60, seed=0):
+def _matches(n=60, seed=0):
+    """Random pixel matches with a kept mask and a ground-truth mask, (n, 2) and (n,)."""
     rng = np.random.default_rng(seed)
     p1 = rng.uniform(0, 300, (n, 2))
     p2 = p1 + rng.normal(0, 3, (n, 2))
@@ -30,7 +33,7 @@ def _rgb(name):
 
 
 def test_colours_follow_kept_and_ground_truth(tmp_path):
-    p1, p2, kept, gt = _scene()
+    p1, p2, kept, gt = _matches()
     img = np.zeros((320, 330, 3), np.uint8)
     out = tmp_path / "m.png"
     fig = viz.draw_matches(img, img, p1, p2, kept.astype(np.uint8)[:, None], gt=gt, out=out)
@@ -42,14 +45,14 @@ def test_colours_follow_kept_and_ground_truth(tmp_path):
 
 
 def test_without_ground_truth_every_kept_match_is_green():
-    p1, p2, kept, _ = _scene()
+    p1, p2, kept, _ = _matches()
     fig = viz.draw_matches(None, None, p1, p2, kept, size1=(320, 240), size2=(320, 240))
     counts = _lines(fig.axes[0])
     assert counts[_rgb(viz.KEPT)] == kept.sum() and _rgb(viz.KEPT_OUTLIER) not in counts
 
 
 def test_comparison_has_one_row_per_mask_and_limits_rejected(tmp_path):
-    p1, p2, kept, gt = _scene(n=500)
+    p1, p2, kept, gt = _matches(n=500)
     fig = viz.draw_comparison(np.zeros((300, 300)), np.zeros((300, 300)), p1, p2,
                               {"a": kept, "b": ~kept}, gt=gt, max_rejected=50,
                               out=tmp_path / "c.png", suptitle="two")
@@ -60,7 +63,7 @@ def test_comparison_has_one_row_per_mask_and_limits_rejected(tmp_path):
 
 
 def test_bad_input():
-    p1, p2, kept, _ = _scene()
+    p1, p2, kept, _ = _matches()
     with pytest.raises(ValueError, match="must have N = 60 entries, got 59"):
         viz.draw_matches(None, None, p1, p2, kept[:-1], size1=(9, 9), size2=(9, 9))
     with pytest.raises(ValueError, match=r"pts1 and pts2 must both be \(N, 2\)"):

@@ -51,7 +51,6 @@ from weights_tools.loss import BCLNetLoss
 from bclfilter.model import BCLNet, BCLNetConfig, from_official
 from bclfilter.model.compiled import compile_model, compile_supported
 from bclfilter.model.precision import PRECISIONS, autocast, resolve_precision
-from weights_tools.checkpoint_parts import load_checkpoint
 
 VAL_SEED = 900_001  # training draws from --seed; validation pairs from this disjoint seed
 COMPILE_MIN_ITERS = 1000  # --compile defaults to on from this run length (amortises compiling)
@@ -268,8 +267,8 @@ def build_parser() -> argparse.ArgumentParser:
                                             "OANet-layout data.")
     p.add_argument("--out", type=Path, default=Path("runs/bclnet"))
     p.add_argument("--resume", type=Path,
-                   help="continue from a last.pt of this script, or from its committed parts "
-                        "(a *.parts.json of weights_tools.checkpoint_parts)")
+                   help="continue exactly from a last.pt of this script on this machine (a "
+                        "new machine starts a new phase from the shipped weights: --init)")
     p.add_argument("--init", help="start from these weights (ours or the official layout)")
     p.add_argument("--init-step", type=int, default=0, metavar="S",
                    help="with --init: the weights are step S of this run's plan (e.g. a "
@@ -439,7 +438,7 @@ def train(args: argparse.Namespace, group: ProcessGroup | None = None) -> dict:
         torch.set_num_threads(args.threads)
     device = torch.device(args.device)
     args.out.mkdir(parents=True, exist_ok=True)
-    ckpt = load_checkpoint(args.resume) if args.resume else None   # a file or committed parts
+    ckpt = torch.load(args.resume, map_location="cpu", weights_only=True) if args.resume else None
     config = BCLNetConfig.from_dict(ckpt["config"]) if ckpt else \
         BCLNetConfig(clusters=args.clusters, eight_point=args.eight_point)
     torch.manual_seed(args.seed)  # the initial weights follow --seed (a resume restores its state)

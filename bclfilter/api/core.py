@@ -206,7 +206,7 @@ class BCLFilter:
         self.no_model_reason: str | None = None
         if model is not None:
             if not isinstance(model, BCLNet) and not hasattr(model, "exported_format"):
-                raise TypeError(f"model must be a bclfilter BCLNet or bclfilter.load_exported"
+                raise TypeError(f"model must be a bclfilter BCLNet or bclfilter.export.load_exported"
                                 f"(...), got {type(model).__name__}")
             if model.training:
                 raise ValueError("model is in training mode (BatchNorm would use batch "

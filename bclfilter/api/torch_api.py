@@ -100,7 +100,7 @@ def find_essential_torch(kpts1: torch.Tensor, kpts2: torch.Tensor, K1: torch.Ten
         refine: ``None`` (network only, differentiable) or a robust estimator name
             (``"magsac"``, ``"prosac"``, ``"ransac"``, ``"lmeds"``, ``"poselib"``, ...).
         model: a ``BCLNet`` (eval mode; it runs in its own dtype, float64 for exact checks;
-            the geometry around it runs in float64) or what ``bclfilter.load_exported``
+            the geometry around it runs in float64) or what ``bclfilter.export.load_exported``
             returns; default the shipped weights.
         prob, max_iters: for the robust estimator (refinement and fallback).
 
@@ -162,7 +162,7 @@ def find_essential_torch(kpts1: torch.Tensor, kpts2: torch.Tensor, K1: torch.Ten
     if model is None:
         model, no_model = _default_model()
     elif not isinstance(model, BCLNet) and not hasattr(model, "exported_format"):
-        raise TypeError(f"model must be a BCLNet or bclfilter.load_exported(...), got "
+        raise TypeError(f"model must be a BCLNet or bclfilter.export.load_exported(...), got "
                         f"{type(model).__name__}")
     elif getattr(model, "training", False):
         raise ValueError("model is in training mode; call model.eval() first")

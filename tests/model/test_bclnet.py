@@ -2,17 +2,13 @@ import pytest
 import torch
 
 from bclfilter.model import BCLNet, BCLNetConfig
+from tests.helpers import random_correspondences
 
 
 @pytest.fixture(scope="module")
 def model():
     torch.manual_seed(0)
     return BCLNet(BCLNetConfig()).eval()
-
-
-def _x(b, n, seed=0, dtype=torch.float32):
-    g = torch.Generator().manual_seed(seed)
-    return (torch.rand(b, n, 4, generator=g, dtype=torch.float64) * 2 - 1).to(dtype)
 
 
 def test_parameter_count_matches_the_paper_model(model):
@@ -23,7 +19,7 @@ def test_parameter_count_matches_the_paper_model(model):
 @pytest.mark.parametrize("b,n", [(1, 32), (2, 100), (3, 257)])
 def test_output_shapes(model, b, n):
     with torch.no_grad():
-        out = model(_x(b, n))
+        out = model(random_correspondences(b, n))
     n1, n2 = n // 2, (n // 2) // 2
     assert [t.shape for t in out.logits] == [(b, n), (b, n), (b, n1), (b, n1), (b, n2)]
     assert [t.shape for t in out.kept] == [(b, n1), (b, n2)]
@@ -44,7 +40,7 @@ def test_min_kept_floor_sets_the_kept_sizes_and_keeps_the_top_scores(model):
     more), and the eight-point on N2 = 60 points."""
     floored = BCLNet(BCLNetConfig(min_kept=60)).eval()
     floored.load_state_dict(model.state_dict())
-    x = _x(2, 100, seed=5)
+    x = random_correspondences(2, 100, seed=5)
     with torch.no_grad():
         a, b = model(x), floored(x)
     assert [t.shape[1] for t in b.kept] == [60, 60] and b.eight_point_weights.shape == (2, 60)
@@ -58,7 +54,7 @@ def test_min_kept_floor_changes_nothing_from_four_times_the_floor(model):
     one, output for output (what lets a floor ship without re-measuring N = 2000 suites)."""
     floored = BCLNet(BCLNetConfig(min_kept=64)).eval()
     floored.load_state_dict(model.state_dict())
-    x = _x(1, 256, seed=6)
+    x = random_correspondences(1, 256, seed=6)
     with torch.no_grad():
         a, b = model(x), floored(x)
     assert all(torch.equal(u, v) for u, v in zip(a.kept, b.kept))
@@ -67,7 +63,7 @@ def test_min_kept_floor_changes_nothing_from_four_times_the_floor(model):
 
 def test_kept_points_are_the_top_w1(model):
     with torch.no_grad():
-        out = model(_x(1, 80))
+        out = model(random_correspondences(1, 80))
     w1 = out.logits[1][0]
     kept = out.kept[0][0]
     assert w1[kept].min() >= w1[~torch.isin(torch.arange(80), kept)].max()
@@ -76,7 +72,7 @@ def test_kept_points_are_the_top_w1(model):
 
 def test_score_mapping(model):
     with torch.no_grad():
-        out = model(_x(1, 64))
+        out = model(random_correspondences(1, 64))
     th = model.config.inlier_threshold
     assert torch.allclose(out.scores, th / (th + out.residuals))
 
@@ -84,7 +80,7 @@ def test_score_mapping(model):
 def test_permutation_equivariance(model):
     m = model.double()
     try:
-        x = _x(2, 96, seed=3, dtype=torch.float64)
+        x = random_correspondences(2, 96, seed=3, dtype=torch.float64)
         perm = torch.randperm(96, generator=torch.Generator().manual_seed(1))
         with torch.no_grad():
             a, b = m(x), m(x[:, perm])
@@ -106,7 +102,7 @@ def test_permutation_equivariance(model):
 @pytest.mark.parametrize("n", [0, 8, 31])
 def test_too_few_correspondences_is_a_clear_error(model, n):
     with pytest.raises(ValueError, match=r"at least 32 correspondences.*N=%d" % n):
-        model(_x(1, n) if n else torch.zeros(1, 0, 4))
+        model(random_correspondences(1, n) if n else torch.zeros(1, 0, 4))
 
 
 def test_bad_shape(model):
@@ -117,7 +113,7 @@ def test_bad_shape(model):
 def test_train_mode_is_differentiable():
     torch.manual_seed(0)
     m = BCLNet(BCLNetConfig(clusters=8)).train()
-    out = m(_x(2, 64))
+    out = m(random_correspondences(2, 64))
     loss = sum(t.sum() for t in out.logits) + out.E_hat.abs().sum()
     loss.backward()
     grads = {name: p.grad for name, p in m.named_parameters()}
@@ -139,7 +135,7 @@ def test_irls_steps_re_solve_the_networks_eight_point():
     cfg = BCLNetConfig(eight_point="conditioned", irls_steps=3, irls_final_threshold=1e-6)
     irls = BCLNet(cfg).eval()
     irls.load_state_dict(plain.state_dict())
-    x = _x(2, 200, seed=4)
+    x = random_correspondences(2, 200, seed=4)
     with torch.no_grad():
         a, b = plain(x), irls(x)
     for la, lb in zip(a.logits, b.logits):
@@ -158,7 +154,7 @@ def test_guide_scores_are_the_first_solves_verification():
     plain = BCLNet(BCLNetConfig(eight_point="conditioned")).eval()
     irls = BCLNet(BCLNetConfig(eight_point="conditioned", irls_steps=4)).eval()
     irls.load_state_dict(plain.state_dict())
-    x = _x(1, 300, seed=6)
+    x = random_correspondences(1, 300, seed=6)
     with torch.no_grad():
         a, b = plain(x), irls(x)
     assert a.guide_scores is a.scores

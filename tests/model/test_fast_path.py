@@ -13,18 +13,7 @@ import torch
 
 from bclfilter.model import BCLNet, BCLNetConfig, from_official
 from bclfilter.model.graph_conv import GroupedGraphConv, knn_indices, knn_indices_chunked
-
-
-def _random_bn_stats(model):
-    """Non-trivial BatchNorm statistics so that folding them is actually exercised."""
-    g = torch.Generator().manual_seed(3)
-    for m in model.modules():
-        if isinstance(m, (torch.nn.BatchNorm1d, torch.nn.BatchNorm2d)):
-            m.running_mean.copy_(torch.randn(m.running_mean.shape, generator=g) * 0.1)
-            m.running_var.copy_(torch.rand(m.running_var.shape, generator=g) + 0.5)
-            m.weight.data.copy_(torch.rand(m.weight.shape, generator=g) + 0.5)
-            m.bias.data.copy_(torch.randn(m.bias.shape, generator=g) * 0.1)
-    return model
+from tests.helpers import random_correspondences, randomize_batchnorm
 
 
 @pytest.fixture
@@ -39,13 +28,12 @@ def model(shared_reference_or_none):
         m.load_state_dict(from_official(m, ckpt["state_dict"]), strict=True)
     else:
         torch.manual_seed(0)
-        _random_bn_stats(m)
+        randomize_batchnorm(m)
     return m.eval()
 
 
 def _inputs(n, b=1, seed=0, dtype=torch.float32):
-    g = torch.Generator().manual_seed(seed)
-    return (torch.rand(b, n, 4, generator=g, dtype=torch.float64) * 2 - 1).to(dtype)
+    return random_correspondences(b, n, seed, dtype)
 
 
 def _run(model, impl, x):
@@ -120,7 +108,7 @@ def test_chunked_knn_with_duplicate_points():
 
 def test_gradients_match_reference():
     torch.manual_seed(0)
-    m = _random_bn_stats(BCLNet(BCLNetConfig(clusters=8))).double().train()
+    m = randomize_batchnorm(BCLNet(BCLNetConfig(clusters=8))).double().train()
     x = _inputs(96, b=2, dtype=torch.float64)
     grads = {}
     for impl in ("reference", "fast"):
@@ -148,7 +136,7 @@ def test_impl_switch_validates_and_keeps_state_dict():
 
 
 @pytest.mark.parametrize("dtype", [torch.float64, torch.bfloat16])
-def test_group_sums_both_gathers_match_the_definition(dtype, monkeypatch):
+def test_group_sums_match_the_definition(dtype):
     import bclfilter.model.graph_conv as gc
 
     g = torch.Generator().manual_seed(0)
@@ -158,11 +146,9 @@ def test_group_sums_both_gathers_match_the_definition(dtype, monkeypatch):
     want_grad = torch.zeros(50, 8, dtype=torch.float64).index_add_(
         0, rows.reshape(-1), torch.ones(90, 8, dtype=torch.float64))  # d(sum of outputs)/d taps
     tol = 1e-12 if dtype == torch.float64 else 0.05
-    for gather in ("embedding_bag", "index_select"):
-        monkeypatch.setattr(gc, "GATHER", gather)
-        t = taps.clone().requires_grad_(True)
-        out = gc.group_sums(t, rows)
-        assert out.shape == (30, 8) and out.dtype == dtype
-        assert torch.allclose(out.double(), want, atol=tol), gather
-        out.sum().backward()
-        assert torch.equal(t.grad.double(), want_grad), gather
+    t = taps.clone().requires_grad_(True)
+    out = gc.group_sums(t, rows)
+    assert out.shape == (30, 8) and out.dtype == dtype
+    assert torch.allclose(out.double(), want, atol=tol)
+    out.sum().backward()
+    assert torch.equal(t.grad.double(), want_grad)

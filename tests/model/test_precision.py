@@ -12,28 +12,19 @@ from bclfilter.model import BCLNet, BCLNetConfig
 from bclfilter.model import compiled as compiled_mod
 from bclfilter.model import precision as precision_mod
 from bclfilter.model.graph_conv import GroupedGraphConv, knn_graph, knn_indices_chunked
+from tests.helpers import random_correspondences, randomize_batchnorm
 
 SMALL = BCLNetConfig(clusters=8)
-
-
-def _random_bn_stats(model, seed=3):
-    g = torch.Generator().manual_seed(seed)
-    for m in model.modules():
-        if isinstance(m, (torch.nn.BatchNorm1d, torch.nn.BatchNorm2d)):
-            m.running_mean.copy_(torch.randn(m.running_mean.shape, generator=g) * 0.1)
-            m.running_var.copy_(torch.rand(m.running_var.shape, generator=g) + 0.5)
-    return model
 
 
 @pytest.fixture
 def small_model():
     torch.manual_seed(0)
-    return _random_bn_stats(BCLNet(SMALL)).eval()
+    return randomize_batchnorm(BCLNet(SMALL), affine=False).eval()
 
 
 def _inputs(n, b=1, seed=0):
-    g = torch.Generator().manual_seed(seed)
-    return torch.rand(b, n, 4, generator=g) * 2 - 1
+    return random_correspondences(b, n, seed)
 
 
 def _kept_agreement(a, b, i):
@@ -144,7 +135,7 @@ def _shipped_or_skip():
 def test_auto_keeps_the_float32_kept_sets():
     """Guard part 2 (default path): "auto" vs "fp32" on synthetic pairs of the generator,
     shipped weights: kept sets of both pruning modules agree on >= 98 % of the points."""
-    from bclfilter.data.synthetic import SyntheticConfig, generate_pairs
+    from bclfilter.bench.synthetic import SyntheticConfig, generate_pairs
     model = _shipped_or_skip()
     recs = generate_pairs(11, 2, SyntheticConfig.from_dict({"n_points": 600}))
     x = torch.as_tensor(np.stack([r.xs for r in recs]), dtype=torch.float32)

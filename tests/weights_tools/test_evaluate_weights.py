@@ -39,12 +39,12 @@ def test_summary_rows_and_the_shipping_rule(tmp_path):
 
 
 def test_jobs_pass_the_weights_to_every_bench_run(tmp_path):
-    jobs = dict(_jobs("v1", tmp_path))
+    jobs = dict(_jobs("v2", tmp_path))
     assert set(jobs) == {"synthetic-v1", "rendered-v1", "strecha_gaps234_nn",
                          "strecha_gaps234_ratio", "strecha_gaps56_nn"}
     for stem in ("synthetic-v1", "rendered-v1"):
         cmd = jobs[stem]
-        assert cmd[cmd.index("--weights") + 1] == "v1"
+        assert cmd[cmd.index("--weights") + 1] == "v2"
     assert "bcl,default" in jobs["rendered-v1"] and "default" in jobs["synthetic-v1"]
     assert "network,network-pipeline,default,default-kp" in jobs["strecha_gaps234_ratio"]
 
@@ -118,7 +118,7 @@ def test_measure_reruns_only_the_named_jobs_and_records_it(tmp_path, monkeypatch
     fake = [("synthetic-v1", [sys.executable, "-c", "raise SystemExit(3)"]),
             ("strecha_gaps234_nn", [sys.executable, "-c", writer])]
     monkeypatch.setattr(ev, "_jobs", lambda weights, out: fake)
-    summary = ev.measure("v1", tmp_path / "a", only=["strecha_gaps234_nn"])   # not the failing one
+    summary = ev.measure("v2", tmp_path / "a", only=["strecha_gaps234_nn"])   # not the failing one
     assert summary["rows"]["strecha_gaps234_nn network"]["mAP5"] == 55.0
     assert "strecha_gaps234_nn default" not in summary["rows"]     # the file was rewritten
     assert summary["rows"]["synthetic-v1 default 5%"]["mAP5"] == 31.0   # the others kept
@@ -126,11 +126,11 @@ def test_measure_reruns_only_the_named_jobs_and_records_it(tmp_path, monkeypatch
     from bclfilter.weights import SHIPPED, load_state_dict, resolve_weights
 
     # the shipped name is recorded with the file it resolved to and that file's tensor digest
-    assert summary["file"].endswith(SHIPPED["v1"])
-    assert summary["sha256"] == load_state_dict(resolve_weights("v1"))[1]["sha256"]
+    assert summary["file"].endswith(SHIPPED["v2"])
+    assert summary["sha256"] == load_state_dict(resolve_weights("v2"))[1]["sha256"]
     assert json.loads((tmp_path / "a" / "summary.json").read_text()) == summary
     with pytest.raises(ValueError, match="unknown job"):
-        ev.measure("v1", tmp_path / "a", only=["strecha_gaps99"])
+        ev.measure("v2", tmp_path / "a", only=["strecha_gaps99"])
 
 
 def test_measure_into_a_new_directory_with_only_some_jobs(tmp_path, monkeypatch):
@@ -146,6 +146,6 @@ def test_measure_into_a_new_directory_with_only_some_jobs(tmp_path, monkeypatch)
     monkeypatch.setattr(ev, "_jobs", lambda weights, out: [
         ("synthetic-v1", [sys.executable, "-c", "raise SystemExit(3)"]),
         ("strecha_gaps234_ratio", [sys.executable, "-c", writer])])
-    summary = ev.measure("v1", tmp_path / "new", only=["strecha_gaps234_ratio"])
+    summary = ev.measure("v2", tmp_path / "new", only=["strecha_gaps234_ratio"])
     assert list(summary["rows"]) == ["strecha_gaps234_ratio network"]
     assert json.loads((tmp_path / "new" / "summary.json").read_text()) == summary

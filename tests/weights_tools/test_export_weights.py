@@ -1,11 +1,12 @@
-"""weights_tools.export_weights: changing the parameter-free config of an exported file."""
+"""weights_tools.export_weights: the digest it writes, and changing the parameter-free config
+of an exported file."""
 
 import pytest
 import torch
 
 from bclfilter.model import BCLNet, BCLNetConfig
-from bclfilter.weights import load_model, state_digest
-from weights_tools.export_weights import configure, main, parse_config_settings
+from bclfilter.weights import WeightsError, load_model, state_digest
+from weights_tools.export_weights import add_digest, configure, main, parse_config_settings
 
 
 @pytest.fixture()
@@ -75,3 +76,19 @@ def test_configure_sets_the_kept_points_floor(exported):
     assert model.config.min_kept == 384 and model.config.kept_sizes(363) == (363, 363)
     with pytest.raises(ValueError, match="parameter-free"):
         configure(path, {"clusters": 8})
+
+
+def test_add_digest_writes_the_tensors_digest_and_keeps_them(tmp_path):
+    state = {k: v.half() if v.is_floating_point() else v
+             for k, v in BCLNet(BCLNetConfig()).state_dict().items()}
+    path = tmp_path / "w.pt"
+    torch.save({"model": state, "config": BCLNetConfig().to_dict(), "meta": {"note": "x"}}, path)
+    digest = add_digest(path)
+    obj = torch.load(path, weights_only=True)
+    assert obj["meta"] == {"note": "x", "sha256": digest} and digest == state_digest(state)
+    assert all(torch.equal(obj["model"][k], state[k]) for k in state)
+    load_model(path)
+    obj["model"]["pruning_0.stem.conv.bias"][0] += 1
+    torch.save(obj, path)
+    with pytest.raises(WeightsError, match="SHA-256"):
+        load_model(path)

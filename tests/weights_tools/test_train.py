@@ -1,3 +1,6 @@
+"""weights_tools.train: steps, resume (single file, parts, other settings), validation, the
+weight average, --init, and --procs (several processes: slow)."""
+
 import argparse
 import json
 
@@ -5,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from bclfilter.loss import BCLNetLoss
+from weights_tools.loss import BCLNetLoss
 from bclfilter.model import BCLNet, BCLNetConfig
 from weights_tools.train import build_parser, synthetic_source, to_tensors, train
 
@@ -88,7 +91,7 @@ def _v2_args(pool_dir, out, extra=()):
 def test_v2_resume_is_exact(tmp_path):
     """N steps, stop, --resume, M more steps == N + M steps straight: the parameters match
     bitwise (one thread), and the loss curve and pool size too."""
-    from bclfilter.data.pool import fill_pool
+    from weights_tools.data.pool import fill_pool
 
     pool = tmp_path / "pool"
     fill_pool(pool, 2, seed=5, variant="tiny", shard_size=2)
@@ -125,7 +128,7 @@ def test_v2_resume_is_exact(tmp_path):
 
 
 def test_resume_with_other_settings_logs_what_changed(tmp_path):
-    from bclfilter.data.pool import fill_pool
+    from weights_tools.data.pool import fill_pool
 
     pool = tmp_path / "pool"
     fill_pool(pool, 2, seed=5, variant="tiny", shard_size=2)
@@ -252,12 +255,13 @@ def test_ema_averages_every_floating_entry_resumes_exactly_and_is_what_validatio
 # ----------------------------------------------------------------------------- --procs
 
 
+@pytest.mark.slow
 def test_two_processes_resume_exactly_and_keep_one_model(tmp_path):
     """--procs 2: 4 steps straight == 2 steps, stop, --resume, 2 more (bitwise: weights, weight
     average, both processes' random streams). Each checkpoint also checks that the two
     processes hold the same weights (it raises otherwise), which they only do because every
     step applies the gradient averaged over both."""
-    from bclfilter.data.pool import fill_pool
+    from weights_tools.data.pool import fill_pool
     from weights_tools.train import main
 
     pool = tmp_path / "pool"
@@ -298,6 +302,7 @@ def test_procs_must_divide_the_batch(tmp_path):
         main(SMALL + ["--out", str(tmp_path), "--procs", "0"])
 
 
+@pytest.mark.slow
 def test_stopping_a_multi_process_run_stops_all_its_processes(tmp_path):
     """SIGTERM to the launcher (what stopping a background run does) ends its training
     processes too; they used to train on, writing into --out. Started as a shell starts a
@@ -354,32 +359,6 @@ def _running(pid: int) -> bool:
             return fh.read().split(")")[-1].split()[0] != "Z"
     except FileNotFoundError:
         return False
-
-
-def test_resume_from_committed_parts_is_exact(tmp_path):
-    """A last.pt split into parts (weights_tools.checkpoint_parts) resumes as the file does:
-    the same parameters, bit for bit, as the uninterrupted run."""
-    from weights_tools.checkpoint_parts import split
-
-    full, part = tmp_path / "full", tmp_path / "part"
-    args = SMALL + ["--iters", "3", "--val-every", "0", "--threads", "1"]
-    threads = torch.get_num_threads()
-    try:
-        torch.manual_seed(0)
-        train(build_parser().parse_args(args + ["--out", str(full)]))
-        torch.manual_seed(0)
-        train(build_parser().parse_args(args + ["--out", str(part), "--stop-after", "1"]))
-        manifest = split(part / "last.pt", tmp_path / "parts", part_bytes=50_000)
-        assert len(list((tmp_path / "parts").glob("last.pt.part[0-9]*"))) > 2
-        (part / "last.pt").unlink()
-        res = train(build_parser().parse_args(args + ["--out", str(part), "--resume",
-                                                      str(manifest)]))
-    finally:
-        torch.set_num_threads(threads)
-    assert res["step"] == 3
-    fa = torch.load(full / "last.pt", weights_only=True)["model"]
-    fb = torch.load(part / "last.pt", weights_only=True)["model"]
-    assert all(torch.equal(fa[k], fb[k]) for k in fa)
 
 
 def test_init_step_continues_the_plan_from_given_weights(tmp_path):

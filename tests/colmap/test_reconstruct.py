@@ -1,0 +1,82 @@
+"""``bclfilter colmap reconstruct`` end to end on the shipped Strecha images."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+pycolmap = pytest.importorskip("pycolmap")
+
+from tests.colmap.helpers import STRECHA, pinhole_params, read_rows  # noqa: E402
+
+from bclfilter.cli import main as cli_main  # noqa: E402
+from bclfilter.colmap import reconstruct  # noqa: E402
+
+
+def _gt_centres(scene: str) -> dict:
+    cams = json.loads((STRECHA / scene / "cameras.json").read_text())["cameras"]
+    return {n: -np.asarray(c["R"]).T @ np.asarray(c["t"]) for n, c in cams.items()}
+
+
+def _centre_error(rec, scene: str) -> np.ndarray:
+    gt = _gt_centres(scene)
+    names = [im.name for im in rec.images.values() if im.has_pose]
+    est = np.array([np.asarray(rec.find_image_with_name(n).projection_center()).reshape(3)
+                    for n in names])
+    tgt = np.array([gt[n] for n in names])
+    sim = pycolmap.estimate_sim3d(est, tgt)
+    return np.linalg.norm(sim * est - tgt, axis=1)
+
+
+@pytest.mark.parametrize("verification", ["bclfilter", "colmap"])
+def test_cli_reconstruct_small(tmp_path, capsys, verification):
+    images = tmp_path / "images"
+    images.mkdir()
+    for n in ("0003.jpg", "0004.jpg", "0005.jpg"):
+        shutil.copy(STRECHA / "fountain-P11" / n, images / n)
+    out = tmp_path / "out"
+    argv = ["colmap", "reconstruct", str(images), str(out), "--camera-model", "PINHOLE",
+            "--camera-params", pinhole_params("fountain-P11"), "--single-camera",
+            "--max-num-features", "1024", "--num-threads", "1", "--verification",
+            verification, "--no-progress", "--threads", "1"]
+    assert cli_main(argv) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["models"][0]["registered_images"] == 3
+    rec = pycolmap.Reconstruction(out / "sparse" / "0")  # a normal COLMAP model on disk
+    assert rec.num_reg_images() == 3 and rec.num_points3D() > 100
+    assert rec.compute_mean_reprojection_error() < 1.0
+    rows = read_rows(out / "database.db")
+    assert len(rows) == 3
+    if verification == "bclfilter":
+        assert report["verify"]["calibrated"] == 3
+    else:
+        assert report["verify"] is None
+    # a second run into the same folder is refused unless --overwrite
+    assert cli_main(argv) == 2
+    assert "exists already" in capsys.readouterr().err
+
+
+def test_reconstruct_refuses_bad_arguments(tmp_path):
+    with pytest.raises(ValueError, match="folder of images"):
+        reconstruct(tmp_path / "none", tmp_path / "out")
+    with pytest.raises(ValueError, match="matcher"):
+        reconstruct(tmp_path, tmp_path / "out", matcher="vocab")
+    with pytest.raises(ValueError, match="camera model"):
+        reconstruct(tmp_path, tmp_path / "out", camera_model="FISH")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scene", ["fountain-P11", "Herz-Jesus-P8"])
+def test_reconstruct_shipped_scene_registers_every_image(tmp_path, scene):
+    # the shipped folder as it is (its cameras.json is skipped by COLMAP as a non-image)
+    res = reconstruct(STRECHA / scene, tmp_path / "out", camera_model="PINHOLE",
+                      camera_params=pinhole_params(scene), single_camera=True,
+                      num_threads=1, progress=False)
+    rec = max(res["reconstructions"].values(), key=lambda r: r.num_reg_images())
+    n_images = len(_gt_centres(scene))
+    assert rec.num_reg_images() == n_images
+    err = _centre_error(rec, scene)
+    assert err.max() < 0.05  # metres; measured max 5.2 mm (fountain), 8.4 mm (Herz-Jesus)

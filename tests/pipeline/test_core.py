@@ -1,0 +1,135 @@
+"""bclfilter.pipeline.core: estimate_normalized on every path (network only, each refinement,
+the fallbacks), the result's fields, argument checks."""
+
+import numpy as np
+import pytest
+
+from bclfilter.geometry import essential_from_pose, essential_projection, rotation_error_deg
+from bclfilter.pipeline import (PipelineConfig, estimate_normalized, estimate_normalized_batch,
+                                verify)
+from tests.helpers import EssentialNet, normalized_pair, oracle_net
+
+CONFIG = PipelineConfig()
+
+pytestmark = pytest.mark.usefixtures("one_thread")
+
+
+@pytest.mark.parametrize("refine", [None, "USAC_MAGSAC", "USAC_PROSAC", "RANSAC"])
+def test_result_fields_and_mask_agrees_with_E(random_model, refine):
+    p, x1, x2, th, f = normalized_pair(1)
+    r = estimate_normalized(random_model, x1, x2, th, refine=refine, focal=f)
+    n = len(x1)
+    assert r.E.shape == (3, 3) and r.E.dtype == np.float64
+    assert np.linalg.norm(r.E) == pytest.approx(1.0)
+    assert r.inliers.shape == (n,) and r.inliers.dtype == bool
+    assert r.probabilities.shape == (n,) and r.probabilities.min() >= 0
+    assert r.probabilities.max() <= 1
+    assert r.kept.shape == (n // 4,) and r.kept.min() >= 0 and r.kept.max() < n
+    # the final mask is the Sampson test of the returned E over all points, on every path
+    np.testing.assert_array_equal(r.inliers, verify(r.E, x1, x2, th))
+    assert set(r.timings) == {"network", "refine", "verify", "total"}
+    if r.fallback is None:
+        assert r.backend == ("BCLNET" if refine is None else f"BCLNET+{refine}")
+
+
+@pytest.mark.parametrize("refine", ["POSELIB", "RANSAC", "USAC_MAGSAC", "USAC_PROSAC",
+                                    "USAC_PARALLEL", "LMEDS"])
+def test_each_refinement_with_an_oracle_network_finds_the_pose(refine):
+    p, x1, x2, th, f = normalized_pair(1, n=400, inlier_ratio=0.5 if refine == "LMEDS" else 0.3,
+                                       threshold_px=1.0)
+    r = estimate_normalized(oracle_net(p), x1, x2, th, refine=refine, focal=f)
+    assert r.fallback is None and r.backend == f"BCLNET+{refine}"
+    assert r.R.shape == (3, 3) and r.t.shape == (3,)
+    E = essential_from_pose(r.R, r.t)
+    np.testing.assert_allclose(E / np.linalg.norm(E), r.E, atol=1e-9)
+    np.testing.assert_array_equal(r.inliers, verify(r.E, x1, x2, th))  # documented mask
+    assert float(rotation_error_deg(r.R, p.R)) < 1.0
+    assert r.inliers[p.is_inlier].mean() > 0.85 and r.inliers[~p.is_inlier].mean() < 0.05
+
+
+def test_network_only_path_with_a_good_network():
+    p, x1, x2, th, f = normalized_pair(3)
+    net = EssentialNet(p.E)
+    r = estimate_normalized(net, x1, x2, th, refine=None, focal=f)
+    assert r.fallback is None and r.backend == "BCLNET"
+    E_proj = essential_projection(p.E)
+    assert min(np.abs(r.E - E_proj).max(), np.abs(r.E + E_proj).max()) < 1e-5
+    s = np.linalg.svd(r.E, compute_uv=False)
+    np.testing.assert_allclose(s, [2 ** -0.5, 2 ** -0.5, 0], atol=1e-9)
+    assert r.inliers[p.is_inlier].mean() > 0.8
+    assert r.candidates.size == 0
+
+
+@pytest.mark.parametrize("refine,candidates,expect", [
+    ("USAC_MAGSAC", "auto", "kept"), ("USAC_MAGSAC", "verified", "verified"),
+    ("USAC_MAGSAC", "union", "union"), ("USAC_PROSAC", "auto", "all"), ("RANSAC", "all", "all")])
+def test_refinement_candidates(refine, candidates, expect):
+    p, x1, x2, th, f = normalized_pair(4)
+    net = EssentialNet(p.E)
+    r = estimate_normalized(net, x1, x2, th, refine=refine, candidates=candidates, focal=f)
+    assert r.fallback is None and r.backend == f"BCLNET+{refine}"
+    want = {"verified": np.flatnonzero(r.probabilities > 0.5), "kept": np.sort(r.kept),
+            "all": np.arange(len(x1)),
+            "union": np.union1d(r.kept, np.flatnonzero(r.probabilities > 0.5))}[expect]
+    np.testing.assert_array_equal(r.candidates, want)
+    assert r.inliers[p.is_inlier].mean() > 0.8
+
+
+def test_too_few_verified_candidates_use_the_kept_set():
+    p, x1, x2, th, f = normalized_pair(5, inlier_ratio=0.2)  # below high_inlier_ratio
+    E_wrong = essential_projection(np.random.default_rng(0).normal(size=(3, 3)))
+    net = EssentialNet(E_wrong)
+    r = estimate_normalized(net, x1, x2, th, refine="USAC_MAGSAC", candidates="verified",
+                            focal=f)
+    assert 0 < (r.probabilities > 0.5).sum() < CONFIG.min_candidates  # the case under test
+    assert r.fallback is None
+    np.testing.assert_array_equal(r.candidates, np.sort(r.kept))
+
+
+def test_fallback_without_model():
+    _, x1, x2, th, f = normalized_pair(6)
+    r = estimate_normalized(None, x1, x2, th, focal=f, no_model_reason="no weights here")
+    assert r.fallback == "no weights here" and r.backend == "POSELIB"
+    assert r.kept.size == 0
+    np.testing.assert_array_equal(r.probabilities, r.inliers.astype(float))
+    np.testing.assert_array_equal(r.inliers, verify(r.E, x1, x2, th))
+
+
+def test_fallback_below_the_network_minimum():
+    p, x1, x2, th, f = normalized_pair(7, n=200)
+    net = EssentialNet(p.E)
+    r = estimate_normalized(net, x1[:20], x2[:20], th, focal=f)
+    assert net.calls == 0
+    assert r.fallback.startswith("too few correspondences for BCLNet: N=20 < 32")
+    assert r.backend == "POSELIB"
+
+
+@pytest.mark.parametrize("E_bad,reason", [(np.full((3, 3), np.nan), "non-finite"),
+                                          (None, "verified inliers")])
+def test_fallback_on_a_degenerate_network_result(E_bad, reason):
+    p, x1, x2, th, f = normalized_pair(8)
+    if E_bad is None:  # a valid essential matrix no point agrees with
+        E_bad = essential_projection(np.array([[0, 0, 0], [0, 0, -1.0], [0, 1, 0]]) + 1e-3)
+        x2 = x2 + 0.5
+    r = estimate_normalized(EssentialNet(E_bad), x1, x2, th, refine=None, focal=f)
+    assert r.fallback.startswith("degenerate BCLNET result") and reason in r.fallback
+    assert r.backend == "POSELIB"
+    assert r.kept.shape == (len(x1) // 4,)  # the network's outputs are still reported
+
+
+def test_batch_argument_checks(random_model):
+    _, x1, x2, th, _ = normalized_pair(14)
+    with pytest.raises(ValueError, match=r"one threshold or 2"):
+        estimate_normalized_batch(random_model, [(x1, x2), (x1, x2)], [th, th, th])
+    with pytest.raises(ValueError, match=r"same shape \(N, 2\)"):
+        estimate_normalized_batch(random_model, [(x1, x2[:-1])], th)
+    with pytest.raises(ValueError, match="unknown estimator backend"):
+        estimate_normalized(random_model, x1, x2, th, refine="NOPE")
+    with pytest.raises(ValueError, match="candidates must be"):
+        estimate_normalized(random_model, x1, x2, th, candidates="some")
+
+
+def test_device_must_be_the_models(random_model):
+    _, x1, x2, th, _ = normalized_pair(15)
+    with pytest.raises(ValueError, match="the model is on cpu"):
+        estimate_normalized(random_model, x1, x2, th, device="meta")
