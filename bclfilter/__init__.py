@@ -12,8 +12,15 @@ Export to ONNX / TorchScript lives in ``bclfilter.export``, COLMAP in ``bclfilte
 evaluation in ``bclfilter.bench``.
 """
 
-from bclfilter.api import (BCLFilter, BCLFilterWarning, estimate_relative_pose, filter_matches,
-                           find_essential_bcl, find_essential_torch, intrinsics_from_image_size)
+from bclfilter.api import (
+                           BCLFilter,
+                           BCLFilterWarning,
+                           estimate_relative_pose,
+                           filter_matches,
+                           find_essential_bcl,
+                           find_essential_torch,
+                           intrinsics_from_image_size,
+)
 from bclfilter.model import BCLNet, BCLNetConfig, BCLNetOutput
 from bclfilter.weights import WeightsError, load_model
 

@@ -545,7 +545,8 @@ def build_parser() -> argparse.ArgumentParser:
     match.set_defaults(func=_match)
 
     sub.add_parser("bench", add_help=False,
-                   help="benchmark (bclfilter.bench.runner); 'bclfilter bench --help' for its options")
+                   help="benchmark (bclfilter.bench.runner); 'bclfilter bench --help' for its "
+                        "options")
 
     exp = sub.add_parser("export", help="write the network as ONNX or TorchScript "
                                         "(dynamic N and B; bclfilter.export)")

@@ -206,7 +206,8 @@ def weighted_eight_point(x: torch.Tensor, weights: torch.Tensor, *,
             to a weighted mean distance of sqrt(2) (Hartley's normalization, with the eight-point
             weights), solve there, and map E back (``E = T2^T E' T1``). Not in the official
             network; it lowers the design matrix's condition number about tenfold on real
-            pairs (docs/failure_analysis.md, section 4). ``False`` is the official formulation.
+            pairs (docs/decisions.md, "The conditioned eight-point"). ``False`` is the
+            official formulation.
 
     Returns:
         ``(B, 3, 3)`` unit-Frobenius-norm ``E`` with ``x2^T E x1 ~ 0``.

@@ -61,8 +61,12 @@ def pair_errors(model, p, others: dict | None = None) -> dict[str, float]:
     """Every row's error (degrees) on one pair ``p`` of ``strecha_estimation.make_pairs``."""
     import strecha_estimation as se
 
-    from bclfilter.geometry import (essential_from_pose, pose_error_deg, sampson_distance,
-                                    weighted_eight_point)
+    from bclfilter.geometry import (
+        essential_from_pose,
+        pose_error_deg,
+        sampson_distance,
+        weighted_eight_point,
+    )
 
     x1, x2, _ = se.pts(p)
     K1, K2 = p["K1"], p["K2"]

@@ -153,8 +153,8 @@ def main(argv=None):
     import torch
 
     from bclfilter import load_model
-    from bclfilter.geometry import pose_error_deg
     from bclfilter.bench.metrics import pose_map
+    from bclfilter.geometry import pose_error_deg
 
     torch.set_num_threads(1)
     cv2.setNumThreads(1)

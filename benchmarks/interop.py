@@ -85,8 +85,8 @@ def main(argv=None) -> int:
                    _median_ms(lambda: onx.graph(x), args.repeats)]
         print(f"| {n} | " + " | ".join(f"{v:.0f}" for v in row) + " |", flush=True)
 
-    print(f"\n| N | B | refine | find_essential_torch, one batch (ms) | find_essential_bcl, "
-          f"pair by pair (ms) |")
+    print("\n| N | B | refine | find_essential_torch, one batch (ms) | find_essential_bcl, "
+          "pair by pair (ms) |")
     print("|---|---|---|---|---|")
     for n in args.ns:
         pairs = generate_pairs(0, args.batch, SyntheticConfig.from_dict({"n_points": n}))

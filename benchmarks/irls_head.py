@@ -18,7 +18,7 @@ at 0.8, generated data standing in for ratio-tested photos).
 
 ``--keep-ratios`` repeats every table with the same weights at other pruning ratios
 (``BCLNetConfig.ratio``, both modules; trained at 0.5): with ratio-tested matches the kept N/4
-(about 90 points) is what limits the eight-point (docs/failure_analysis.md, "Follow-up 2").
+(about 90 points) is what limits the eight-point (docs/failure_analysis.md).
 
 Every row is scored with the paper's network-only pose (``evaluation.network_only_pose``:
 cheirality on the 10 % of matches with the smallest residual under the final E), on Strecha
@@ -63,8 +63,11 @@ def pair_errors(model, x: np.ndarray, R_gt, t_gt, variants) -> dict[str, float]:
     """max(rotation, translation) error (degrees; 180 where no pose) of each variant on one
     pair ``x (N, 4)`` of normalized matches."""
     from bclfilter.bench.evaluation import network_only_pose
-    from bclfilter.geometry import (pose_error_deg, reweighted_eight_point,
-                                    symmetric_epipolar_distance)
+    from bclfilter.geometry import (
+        pose_error_deg,
+        reweighted_eight_point,
+        symmetric_epipolar_distance,
+    )
 
     xt = torch.tensor(x, dtype=torch.float64)[None]
     with torch.no_grad():

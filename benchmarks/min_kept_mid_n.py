@@ -36,10 +36,10 @@ def subsample(xs: np.ndarray, n: int, seed: int) -> np.ndarray:
 def main(argv=None) -> None:
     import torch
 
-    from bclfilter.pipeline import core as pipeline
     from bclfilter.bench.evaluation import network_only_pose
-    from bclfilter.geometry import rotation_error_deg
     from bclfilter.bench.suites import load_suite
+    from bclfilter.geometry import rotation_error_deg
+    from bclfilter.pipeline import core as pipeline
     from bclfilter.weights import load_model
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])

@@ -19,10 +19,10 @@ import warnings
 import numpy as np
 import torch
 
+from bclfilter.bench.suites import load_suite
 from bclfilter.model.bcma import BCMA
 from bclfilter.model.bcr import BCR
 from bclfilter.model.order_aware import OrderAwareBranch
-from bclfilter.bench.suites import load_suite
 from bclfilter.weights import load_model
 
 SUITES = ("synthetic-v1", "rendered-v1")

@@ -26,9 +26,9 @@ def main(argv=None):
     import torch
 
     import bclfilter
-    from bclfilter.pipeline import PipelineConfig
     from bclfilter.bench.synthetic import SyntheticConfig, generate_pair, pair_rng
     from bclfilter.geometry import rotation_error_deg
+    from bclfilter.pipeline import PipelineConfig
 
     ap = argparse.ArgumentParser()
     ap.add_argument("--pairs", type=int, default=200)

@@ -133,7 +133,8 @@ def _network_only(x1, x2, K1, K2, model=None):
 
     ``model`` (default: the one the pipeline would use, ``$BCLFILTER_WEIGHTS`` or the shipped
     default at its default precision) is fed the K-normalized matches; the pose is
-    ``bclfilter.bench.evaluation.network_only_pose`` on the forward's ``E_hat`` and residuals, as the
+    ``bclfilter.bench.evaluation.network_only_pose`` on the forward's ``E_hat`` and residuals,
+    as the
     bench suites and the training validation score it.
     """
     import torch
@@ -224,8 +225,8 @@ def main(argv=None):
     args = ap.parse_args(argv)
     import warnings
 
-    from bclfilter.geometry import pose_error_deg
     from bclfilter.bench.metrics import pose_map
+    from bclfilter.geometry import pose_error_deg
 
     warnings.simplefilter("ignore")
     cv2.setNumThreads(1)

@@ -4,12 +4,14 @@ The v2 target asks for 64,000 training pairs per hour, 4x v1's 16,000. This scri
 of that gap code could ever close on the machine at hand. It counts the floating-point work
 of one training step and divides the machine's measured matrix-product rate by it:
 
-* **work**: ``bclfilter.bench.speed``'s FLOP counter (``torch.utils.flop_counter``) around the forward, the
+* **work**: ``bclfilter.bench.speed``'s FLOP counter (``torch.utils.flop_counter``) around the
+  forward, the
   paper's loss and the backward of the v2 run's network (conditioned eight-point), batch B of generated
   pairs at each N. Only matrix products and convolutions are counted: the k-NN's distance
   products are among them, its top-k and the gathers are not. So the count is a lower bound
   on the step's work.
-* **rate**: ``bclfilter.bench.speed``'s float32 (and bfloat16) ``torch.mm`` GFLOP/s on one thread, for
+* **rate**: ``bclfilter.bench.speed``'s float32 (and bfloat16) ``torch.mm`` GFLOP/s on one
+  thread, for
   1024^3, the k-NN distance product and the per-point layer at N = 2000; the best of the three.
 * **bound**: ``procs * rate / work per pair``, in pairs per hour at each N and averaged
   over the run's N distribution (log-uniform in ``--n-range``, mean time per pair).
@@ -24,17 +26,14 @@ from __future__ import annotations
 
 import argparse
 import math
-import sys
-from pathlib import Path
 
 import numpy as np
 import torch
 
 from bclfilter.bench.speed import count_matmul_flops, measure_matmul  # noqa: E402
-
+from bclfilter.model import BCLNet, BCLNetConfig
 from weights_tools.data.mix import MixConfig, sample_v2_batch
 from weights_tools.loss import BCLNetLoss
-from bclfilter.model import BCLNet, BCLNetConfig
 
 
 def step_flops(model: BCLNet, n: int, batch: int, rng: np.random.Generator) -> int:

@@ -33,10 +33,10 @@ import numpy as np
 import torch
 
 import bclfilter.model.graph_conv as graph_conv
-from weights_tools.data.mix import MixConfig, sample_v2_batch
-from weights_tools.loss import BCLNetLoss
 from bclfilter.model import BCLNet, BCLNetConfig
 from bclfilter.model.precision import autocast
+from weights_tools.data.mix import MixConfig, sample_v2_batch
+from weights_tools.loss import BCLNetLoss
 
 PHASES = ("draw", "forward", "knn", "loss", "backward", "adam", "step")
 

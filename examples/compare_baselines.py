@@ -19,12 +19,12 @@ import warnings
 import numpy as np
 import torch
 
-from bclfilter.bench.synthetic import SyntheticConfig, generate_pairs
-from bclfilter.robust import get_backend
-from bclfilter.geometry import pose_error_deg, recover_pose
 from bclfilter.bench.metrics import summarize
+from bclfilter.bench.synthetic import SyntheticConfig, generate_pairs
+from bclfilter.geometry import pose_error_deg, recover_pose
 from bclfilter.model import BCLNet, BCLNetConfig
 from bclfilter.pipeline import estimate_normalized_batch, verify
+from bclfilter.robust import get_backend
 from bclfilter.weights import WeightsError, load_model
 
 NETWORK_METHODS = {  # label: (refine, candidates)

@@ -17,8 +17,8 @@ import numpy as np
 import torch
 
 import bclfilter
-from bclfilter.bench.synthetic import SyntheticConfig, generate_pairs
 from bclfilter.api.inputs import matched_keypoints
+from bclfilter.bench.synthetic import SyntheticConfig, generate_pairs
 
 torch.set_num_threads(1)
 rng = np.random.default_rng(0)

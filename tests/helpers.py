@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 import torch
 
-from bclfilter.bench.synthetic import CorrespondenceSet, SyntheticConfig, generate_pairs
+from bclfilter.bench.synthetic import GeneratedPair, SyntheticConfig, generate_pairs
 from bclfilter.geometry import essential_from_pose, symmetric_epipolar_distance
 from bclfilter.model import BCLNet, BCLNetConfig, BCLNetOutput
 
@@ -192,7 +192,7 @@ def two_camera_pixels(n: int = 400, seed: int = 0):
 # ---------------------------------------------------------------- pairs of the bench generator
 
 
-def generated_pair(seed: int, **config) -> CorrespondenceSet:
+def generated_pair(seed: int, **config) -> GeneratedPair:
     """Pair 0 of ``bclfilter.bench.synthetic.generate_pairs(seed, ...)`` with the given
     ``SyntheticConfig`` fields (``n_points``, ``inlier_ratio``, ``noise_px``, ...)."""
     return generate_pairs(seed, 1, SyntheticConfig.from_dict(config))[0]
@@ -320,7 +320,7 @@ def score_net(scores_fn) -> ScoreNet:
     return ScoreNet(scores_fn).eval()
 
 
-def oracle_net(pair: CorrespondenceSet):
+def oracle_net(pair: GeneratedPair):
     """Scores 0.9 for the pair's true inliers, 0.1 otherwise: a perfect ranking."""
     return score_net(lambda x: np.where(pair.is_inlier, 0.9, 0.1))
 
@@ -331,7 +331,7 @@ def random_order_net(seed: int = 0, high: float = 1.0):
     return score_net(lambda x: np.random.default_rng(seed).uniform(high=high, size=len(x)))
 
 
-def adversarial_net(pair: CorrespondenceSet, outlier_score: float = 0.45):
+def adversarial_net(pair: GeneratedPair, outlier_score: float = 0.45):
     """Ranks every outlier above every inlier (the guided model sees outliers only, as long as
     the verification accepts none: ``outlier_score`` < 0.5)."""
     return score_net(lambda x: np.where(pair.is_inlier, 0.1, outlier_score))

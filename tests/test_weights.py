@@ -17,8 +17,15 @@ from bclfilter import weights as weights_mod
 from bclfilter.api import core as api
 from bclfilter.bench.evaluation import evaluate_network_only
 from bclfilter.bench.synthetic import SyntheticConfig, generate_pairs
-from bclfilter.weights import (DEFAULT_WEIGHTS, ENV_VAR, RETIRED, SHIPPED, default_weights_path,
-                               resolve_weights, state_digest)
+from bclfilter.weights import (
+    DEFAULT_WEIGHTS,
+    ENV_VAR,
+    RETIRED,
+    SHIPPED,
+    default_weights_path,
+    resolve_weights,
+    state_digest,
+)
 from tests.helpers import K0, fixed_pose_scene
 
 KEY = "pruning_1.head_linear.bias"

@@ -24,10 +24,10 @@ import numpy as np
 def _step_cost(ns, batch, precision, rng) -> dict:
     import torch
 
-    from weights_tools.data.mix import MixConfig, sample_v2_batch
-    from weights_tools.loss import BCLNetLoss
     from bclfilter.model import BCLNet, BCLNetConfig
     from bclfilter.model.precision import autocast
+    from weights_tools.data.mix import MixConfig, sample_v2_batch
+    from weights_tools.loss import BCLNetLoss
     from weights_tools.train import to_tensors
 
     torch.manual_seed(0)

@@ -36,7 +36,6 @@ from bclfilter.model import BCLNet, BCLNetConfig
 from bclfilter.weights import load_model, state_digest
 
 
-
 def _portable(path) -> str:
     """A path as shipped weights may record it: relative to the working directory when it lies
     below it, else the last two components (no development machine's layout in the file)."""

@@ -10,14 +10,16 @@ some command measured: the file itself (size, SHA-256, config, the step and weig
 was exported from, ``weights_tools.export_weights``'s provenance), the run's ``log.jsonl``
 (pairs seen, wall time, throughput per phase, the settings each resume changed, every
 validation), and two ``weights_tools.evaluate_weights`` output directories (the previous
-default and this file, measured with the same code: the side-by-side table and the shipping rule). Prints markdown to stdout (``--out`` writes it to a file).
+default and this file, measured with the same code: the side-by-side table and the shipping
+rule). Prints markdown to stdout (``--out`` writes it to a file).
 
 A run begun from another run's weights (``train --init-step``, e.g. the v2 run's
 ``restart_14200`` branch) gives ``--parent-log`` the first run's log too, so that the card
 counts the file's whole training (:func:`join_logs`).
 
 ``--table targets`` prints the v2 target table instead (v1, from ``--v1``, default the OLD
-evaluation, against this file), ``--table suites`` the side-by-side table (docs/weights/v2/evaluation.md) of every
+evaluation, against this file), ``--table suites`` the side-by-side table
+(docs/weights/v2/evaluation.md) of every
 suite the targets judge (OLD against NEW).
 """
 

@@ -43,14 +43,14 @@ from typing import Callable
 import numpy as np
 import torch
 
-from weights_tools.data.mix import MixConfig, sample_v2_batch
-from bclfilter.bench.synthetic import SyntheticConfig, generate_pairs, sample_batch
 from bclfilter.bench.evaluation import evaluate_network_only
+from bclfilter.bench.synthetic import SyntheticConfig, generate_pairs, sample_batch
 from bclfilter.geometry import essential_from_pose, virtual_correspondences
-from weights_tools.loss import BCLNetLoss
 from bclfilter.model import BCLNet, BCLNetConfig, from_official
 from bclfilter.model.compiled import compile_model, compile_supported
 from bclfilter.model.precision import PRECISIONS, autocast, resolve_precision
+from weights_tools.data.mix import MixConfig, sample_v2_batch
+from weights_tools.loss import BCLNetLoss
 
 VAL_SEED = 900_001  # training draws from --seed; validation pairs from this disjoint seed
 COMPILE_MIN_ITERS = 1000  # --compile defaults to on from this run length (amortises compiling)
@@ -280,7 +280,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--clusters", type=int, default=150)
     p.add_argument("--eight-point", choices=("official", "conditioned"), default="official",
                    help="the network's eight-point (BCLNetConfig.eight_point); 'conditioned' "
-                        "adds Hartley's weighted normalization (docs/failure_analysis.md)")
+                        "adds Hartley's weighted normalization (docs/decisions.md)")
     p.add_argument("--lr", type=float, default=1e-3)
     p.add_argument("--lr-final", type=float, default=0.05, help="final lr as a fraction")
     p.add_argument("--ema", type=float, default=0.0, metavar="DECAY",

@@ -5,8 +5,13 @@ Every input check of the library happens here, at the public boundary (``checks`
 pipeline below it takes normalized, validated arrays.
 """
 
-from bclfilter.api.core import (BCLFilter, BCLFilterWarning, filter_matches, find_essential_bcl,
-                                intrinsics_from_image_size)
+from bclfilter.api.core import (
+                                BCLFilter,
+                                BCLFilterWarning,
+                                filter_matches,
+                                find_essential_bcl,
+                                intrinsics_from_image_size,
+)
 from bclfilter.api.pose import estimate_relative_pose
 from bclfilter.api.torch_api import find_essential_torch
 

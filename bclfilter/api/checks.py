@@ -18,6 +18,7 @@ import torch
 
 from bclfilter.geometry import normalize_keypoints
 
+
 class BCLFilterWarning(UserWarning):
     """The filter ran without the network (no weights), fell back, or found no model."""
 

@@ -29,7 +29,8 @@ Decisions (the OpenCV documentation is silent on a learned filter, so these are 
   directly and must agree with ``method`` if both are given.
 * ``filter_matches`` with ``cv2.KeyPoint`` lists and ``DMatch`` (or ``knnMatch``) matches also
   uses each keypoint's scale and orientation and the match distances: kornia's AdaLAM
-  (``bclfilter.pipeline.prior``) prefilters the matches the estimator sees; ``info["prior"]`` says so.
+  (``bclfilter.pipeline.prior``) prefilters the matches the estimator sees; ``info["prior"]``
+  says so.
 * Without trained weights every call warns and falls back to the named method (PoseLib when
   none) on all points; ``info["fallback"]`` says why. The same fallback, with the same
   warning, covers fewer than ``model.config.min_correspondences`` (32) points and a
@@ -63,17 +64,22 @@ import torch
 
 from bclfilter.api import checks as _checks
 from bclfilter.api.checks import BCLFilterWarning
-from bclfilter.pipeline.prior import image_size_from_K, keypoint_prior
-from bclfilter.devices import resolve_device
-from bclfilter.geometry import normalize_keypoints
 from bclfilter.api.inputs import is_laf, is_matcher_output, laf_centers, split_matcher_output
+from bclfilter.devices import resolve_device
 from bclfilter.model import BCLNet
 from bclfilter.model.precision import check_precision
 from bclfilter.pipeline.acceptance import finalize
 from bclfilter.pipeline.config import CANDIDATES, DEFAULT_BACKEND, PipelineConfig
 from bclfilter.pipeline.core import PipelineResult, estimate_normalized_batch
+from bclfilter.pipeline.prior import image_size_from_K, keypoint_prior
 from bclfilter.robust import OpenCVBackend
-from bclfilter.weights import ENV_VAR, WeightsError, default_weights_path, load_model, resolve_weights
+from bclfilter.weights import (
+    ENV_VAR,
+    WeightsError,
+    default_weights_path,
+    load_model,
+    resolve_weights,
+)
 
 __all__ = ["BCLFilter", "BCLFilterWarning", "filter_matches", "find_essential_bcl",
            "intrinsics_from_image_size"]
@@ -206,7 +212,8 @@ class BCLFilter:
         self.no_model_reason: str | None = None
         if model is not None:
             if not isinstance(model, BCLNet) and not hasattr(model, "exported_format"):
-                raise TypeError(f"model must be a bclfilter BCLNet or bclfilter.export.load_exported"
+                raise TypeError(f"model must be a bclfilter BCLNet or "
+                                f"bclfilter.export.load_exported"
                                 f"(...), got {type(model).__name__}")
             if model.training:
                 raise ValueError("model is in training mode (BatchNorm would use batch "
@@ -285,7 +292,8 @@ class BCLFilter:
         p1, p2 = _checks.point_pair(points1, points2, n_min)
         K1 = _checks.camera_matrix("cameraMatrix1" if K2 is not None else "cameraMatrix", K1)
         K2 = _checks.camera_matrix("cameraMatrix2", K2) if K2 is not None else K1
-        d1, d2 = _checks.dist_coeffs("distCoeffs1", dist1), _checks.dist_coeffs("distCoeffs2", dist2)
+        d1 = _checks.dist_coeffs("distCoeffs1", dist1)
+        d2 = _checks.dist_coeffs("distCoeffs2", dist2)
         thr = _checks.positive("threshold", threshold)
         f = _checks.mean_focal(K1, K2)
         return {"x1n": _checks.normalized_points("points1", _checks.normalize_pixels(p1, K1, d1)),

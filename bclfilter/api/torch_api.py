@@ -37,8 +37,12 @@ import numpy as np
 import torch
 
 from bclfilter.api import checks
-from bclfilter.geometry import (essential_projection, normalize_correspondences, recover_pose,
-                                sampson_distance)
+from bclfilter.geometry import (
+    essential_projection,
+    normalize_correspondences,
+    recover_pose,
+    sampson_distance,
+)
 from bclfilter.model import BCLNet
 from bclfilter.pipeline.acceptance import degeneracy, finalize, rejection
 from bclfilter.pipeline.config import PipelineConfig

@@ -7,11 +7,10 @@ from typing import Iterable, Sequence
 import numpy as np
 import torch
 
-from bclfilter.geometry import pose_error_deg, recover_pose
 from bclfilter.bench.metrics import classification_prf, summarize
 from bclfilter.bench.pairs import INLIER_THRESHOLD
+from bclfilter.geometry import pose_error_deg, recover_pose
 from bclfilter.model import BCLNet
-
 
 
 def network_only_pose(E_hat: np.ndarray, x: np.ndarray, residuals: np.ndarray
@@ -94,6 +93,6 @@ def _iter_fields(pairs: Iterable, *names: str) -> list[list]:
 
 def evaluate_pairs(model: BCLNet, pairs: Iterable, **kw) -> dict:
     """``evaluate_network_only`` on objects with ``xs, ys, R, t`` attributes (e.g. the
-    synthetic generator's ``CorrespondenceSet`` or the HDF5 reader's ``PairRecord``)."""
+    generators' ``GeneratedPair`` or the HDF5 reader's ``PairRecord``)."""
     xs, ys, Rs, ts = _iter_fields(pairs, "xs", "ys", "R", "t")
     return evaluate_network_only(model, xs, ys, Rs, ts, **kw)

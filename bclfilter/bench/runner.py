@@ -122,7 +122,8 @@ class _Runner:
             get_backend(spec.backend)  # fail before the run: unknown name, PoseLib missing
             self.implementation = f"bclfilter.robust {spec.backend}"
         if spec.key.startswith("adalam"):
-            self.implementation = (f"bclfilter.pipeline.prior (kornia AdaLAM on the putative matches) + "
+            self.implementation = (f"bclfilter.pipeline.prior (kornia AdaLAM on the putative "
+                                   f"matches) + "
                                    f"bclfilter.robust {spec.backend}")
         if spec.uses_model and spec.backend is not None:
             from bclfilter.pipeline.core import estimate_normalized
@@ -173,8 +174,8 @@ class _Runner:
                             fallback=res.fallback, pose=(res.R, res.t))
 
     def _finish(self, E, x, inliers, gt, pair, t0, fallback=None, pose=(None, None)) -> dict:
-        from bclfilter.geometry import pose_error_deg, recover_pose
         from bclfilter.bench.metrics import classification_prf
+        from bclfilter.geometry import pose_error_deg, recover_pose
 
         # timing includes recoverPose: what a user pays for a pose
         if E is None or not np.all(np.isfinite(E)) or inliers.sum() < 5:
@@ -207,8 +208,8 @@ class _Runner:
 
     def _network_only(self, pair, x, gt, t0) -> dict:
         from bclfilter.bench.evaluation import network_only_pose
-        from bclfilter.geometry import pose_error_deg
         from bclfilter.bench.metrics import classification_prf
+        from bclfilter.geometry import pose_error_deg
 
         out = self._forward(x)
         E = out.E_hat[0].double().cpu().numpy()

@@ -623,7 +623,8 @@ def _run_children(specs: list[dict[str, Any]], timeout_s: float,
         err_path = Path(tmp) / "stderr.txt"
         t0 = time.perf_counter()
         with open(err_path, "w") as err:
-            proc = subprocess.Popen([sys.executable, "-m", "bclfilter.bench.speed", "--child", str(spec_path)],
+            proc = subprocess.Popen([sys.executable, "-m", "bclfilter.bench.speed", "--child",
+                                     str(spec_path)],
                                     stdout=subprocess.PIPE, stderr=err, text=True, env=env)
             timer = threading.Timer(timeout_s, proc.kill)
             timer.start()

@@ -16,8 +16,8 @@ Suites
     label band): the 5 % bucket has about 10 % label inliers. Both ratios are kept per pair.
     Generation: about 0.006 CPU-seconds per pair (3.4 s wall for the suite on a busy machine).
 ``rendered-v1``
-    :mod:`weights_tools.data.rendered` (``RenderConfig()``, 640 x 480, SIFT 2000, NN matching without
-    ratio test), 200 pairs from seed 52001, bucketed by their actual label inlier ratio:
+    :mod:`weights_tools.data.rendered` (``RenderConfig()``, 640 x 480, SIFT 2000, NN matching
+    without ratio test), 200 pairs from seed 52001, bucketed by their actual label inlier ratio:
     ``<7.5%``, ``7.5-15%``, ``15-30%``, ``>=30%`` (17 / 45 / 106 / 32 pairs with OpenCV 5.1).
     Generation: about 0.45 CPU-seconds per pair on one core (measured 0.44: about 90 CPU-seconds
     for the suite; 3 minutes of wall time on a busy 2-core machine), once: it is cached.
@@ -58,16 +58,23 @@ import inspect
 import json
 import os
 import time
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from bclfilter.bench.hdf5 import PairRecord, count_pairs, read_pairs, write_pairs
-from bclfilter.bench.pairs import (ASSUMED_FOCAL_PX, CACHE_ENV_VAR, INLIER_THRESHOLD,
-                                   RATIO_BUCKETS, Suite, SuitePair, bucket_of, cache_dir)
+from bclfilter.bench.pairs import (
+    ASSUMED_FOCAL_PX,
+    CACHE_ENV_VAR,
+    INLIER_THRESHOLD,
+    RATIO_BUCKETS,
+    Suite,
+    SuitePair,
+    bucket_of,
+    cache_dir,
+)
 
 __all__ = [
     "ASSUMED_FOCAL_PX",
@@ -161,10 +168,7 @@ def _synthetic_spec(name: str, per_bucket: int, n_points: int, description: str)
             r = _SYN_RATIOS[k % len(_SYN_RATIOS)]
             cfg = SyntheticConfig.from_dict({"n_points": n_points, "inlier_ratio": r})
             p = generate_pairs(_syn_seed(r), 1, cfg, start=k // len(_SYN_RATIOS))[0]
-            rec = PairRecord(xs=p.xs, ys=p.ys, R=p.R, t=p.t,
-                             cx1=p.K1[0, 2], cy1=p.K1[1, 2], cx2=p.K2[0, 2], cy2=p.K2[1, 2],
-                             f1=[p.K1[0, 0], p.K1[1, 1]], f2=[p.K2[0, 0], p.K2[1, 1]])
-            out.append((rec, p.K1, p.K2, float(p.inlier_ratio)))
+            out.append((p.to_record(), p.K1, p.K2, float(p.inlier_ratio)))
         return out
 
     def bucket(k: int, nominal: float | None, ratio: float) -> str:

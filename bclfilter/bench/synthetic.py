@@ -26,7 +26,7 @@ Conventions
 
 Public API
 ----------
-``SyntheticConfig`` (frozen dataclass), ``CorrespondenceSet`` (dataclass),
+``SyntheticConfig`` (frozen dataclass), ``GeneratedPair`` (dataclass),
 ``generate_pair(rng, config)``, ``generate_pairs(seed, count, config)``,
 ``sample_batch(rng, batch_size, config)``, ``symmetric_epipolar_distance(x1, x2, E)``.
 """
@@ -44,6 +44,7 @@ import numpy as np
 import torch
 
 from bclfilter import geometry as _geometry
+from bclfilter.bench.hdf5 import PairRecord
 
 __all__ = [
     "INLIER",
@@ -51,7 +52,7 @@ __all__ = [
     "NEAR_MISS",
     "OUTLIER_KIND_NAMES",
     "UNIFORM",
-    "CorrespondenceSet",
+    "GeneratedPair",
     "SyntheticConfig",
     "SyntheticGenerationError",
     "essential_from_motion",
@@ -323,30 +324,36 @@ SyntheticConfig.__init__ = _reject_unknown_keys(SyntheticConfig.__init__)
 
 
 @dataclass
-class CorrespondenceSet:
-    """One synthetic image pair. ``N`` = number of correspondences, ``P`` = patches.
+class GeneratedPair:
+    """One generated image pair with exact ground truth, ``N`` correspondences: what the
+    synthetic generator here and the rendered one (``weights_tools.data.rendered``) return.
+    Fields a generator does not produce are ``None``.
 
-    Attributes
-    ----------
-    kp1, kp2 : (N, 2) float64 pixel keypoints in image 1 / image 2 (noisy).
-    K1, K2 : (3, 3) float64 intrinsics.
-    size1, size2 : (w, h) image sizes in pixels.
-    R : (3, 3) rotation, t : (3,) unit translation, ``X2 = R X1 + baseline * t``.
-    E : (3, 3) ground-truth essential matrix ``[t]_x R``.
-    xs : (N, 4) normalized ``[x1, y1, x2, y2]`` (via ``K1^-1`` / ``K2^-1``).
-    ys : (N,) squared symmetric epipolar distance of each correspondence under ``E``.
-    is_inlier : (N,) bool, inlier by construction (``outlier_kind == 0``).
-    outlier_kind : (N,) int8: 0 inlier, 1 uniform, 2 near-miss, 3 locally consistent.
-    patch_id : (N,) int32 index into ``patch_H`` for kind-3 points, -1 otherwise.
-    points3d : (N, 3) float64 scene point (camera-1 coordinates, scene units) of inliers
-        and near-misses (whose noiseless kp2 is the projection of that point); NaN otherwise.
-    patch_H : (P, 3, 3) pixel homographies image 1 -> image 2 of the locally consistent
-        patches (the single wrong transform shared by each patch, before noise).
-    inlier_ratio : actual fraction of construction inliers (= n_inliers / N).
-    noise_px : Gaussian sigma (pixels) applied to every keypoint coordinate.
-    baseline : ``|t_raw|`` in scene units; baseline_ratio : baseline / median scene depth.
-    scene : 'outdoor' | 'indoor' | 'object'; motion : 'forward' | 'sideways' | 'mixed' |
-        'orbit' (scene 'object').
+    Attributes:
+        kp1, kp2: ``(N, 2)`` float64 pixel keypoints in image 1 / image 2.
+        K1, K2: ``(3, 3)`` float64 intrinsics. size1, size2: ``(w, h)`` image sizes.
+        R: ``(3, 3)``, t: ``(3,)`` unit, with ``X2 = R X1 + baseline * t``.
+        E: ``(3, 3)`` ground-truth essential matrix ``[t]_x R``.
+        xs: ``(N, 4)`` normalized ``[x1, y1, x2, y2]`` (``K1^-1`` / ``K2^-1``).
+        ys: ``(N,)`` squared symmetric epipolar distance under ``E`` (inlier if < 1e-4).
+        inlier_ratio: the generator's own inlier fraction: by construction (synthetic,
+            ``is_inlier``), or of ``ys < 1e-4`` (rendered, where matching decides).
+        baseline: ``|t_raw|`` in scene units; baseline_ratio: baseline / scene depth.
+        scene: the scene kind ('outdoor', 'indoor', 'object'; 'street', 'room', 'facade').
+        Synthetic only:
+        is_inlier: ``(N,)`` bool, inlier by construction (``outlier_kind == 0``).
+        outlier_kind: ``(N,)`` int8: 0 inlier, 1 uniform, 2 near-miss, 3 locally consistent.
+        patch_id: ``(N,)`` int32 index into ``patch_H`` for kind-3 points, -1 otherwise.
+        points3d: ``(N, 3)`` scene point (camera 1) of inliers and near-misses, else NaN.
+        patch_H: ``(P, 3, 3)`` pixel homographies 1 -> 2 of the locally consistent patches.
+        noise_px: Gaussian keypoint noise (pixels). motion: 'forward' | 'sideways' | 'mixed'
+            | 'orbit'.
+        Rendered only:
+        ratios: ``(N,)`` Lowe ratio of each match. mutuals: ``(N,)`` bool, mutual nearest
+            neighbour. kp2_true: ``(N, 2)`` where kp1's scene point projects in view 2 (NaN
+            where it sees no surface); gt_visible: ``(N,)`` bool, inside and not occluded.
+        images: ``(img1, img2)`` uint8 grayscale when asked for, else ``None``.
+        meta: per-pair sampling details.
     """
 
     kp1: np.ndarray
@@ -360,17 +367,22 @@ class CorrespondenceSet:
     E: np.ndarray
     xs: np.ndarray
     ys: np.ndarray
-    is_inlier: np.ndarray
-    outlier_kind: np.ndarray
-    patch_id: np.ndarray
-    points3d: np.ndarray
-    patch_H: np.ndarray
     inlier_ratio: float
-    noise_px: float
     baseline: float
     baseline_ratio: float
     scene: str
-    motion: str
+    is_inlier: np.ndarray | None = None
+    outlier_kind: np.ndarray | None = None
+    patch_id: np.ndarray | None = None
+    points3d: np.ndarray | None = None
+    patch_H: np.ndarray | None = None
+    noise_px: float | None = None
+    motion: str | None = None
+    ratios: np.ndarray | None = None
+    mutuals: np.ndarray | None = None
+    kp2_true: np.ndarray | None = None
+    gt_visible: np.ndarray | None = None
+    images: tuple[np.ndarray, np.ndarray] | None = None
     meta: dict[str, Any] = field(default_factory=dict)
 
     @property
@@ -378,12 +390,21 @@ class CorrespondenceSet:
         return int(self.kp1.shape[0])
 
     def labels(self, threshold: float = 1e-4) -> np.ndarray:
-        """Conventional training labels ``ys < threshold``."""
+        """``(N,)`` bool ground-truth labels ``ys < threshold``."""
         return self.ys < threshold
 
     def label_disagreement(self, threshold: float = 1e-4) -> float:
-        """Fraction of correspondences where ``is_inlier`` != ``ys < threshold``."""
+        """Fraction of correspondences where ``is_inlier`` != ``ys < threshold`` (synthetic)."""
         return float(np.mean(self.labels(threshold) != self.is_inlier))
+
+    def to_record(self) -> PairRecord:
+        """The pair in the OANet HDF5 layout (absolute principal points, focal ``(fx, fy)``)."""
+        return PairRecord(
+            xs=self.xs, ys=self.ys, R=self.R, t=self.t, ratios=self.ratios,
+            mutuals=None if self.mutuals is None else self.mutuals.astype(np.float32),
+            cx1=self.K1[0, 2], cy1=self.K1[1, 2], cx2=self.K2[0, 2], cy2=self.K2[1, 2],
+            f1=np.array([self.K1[0, 0], self.K1[1, 1]]),
+            f2=np.array([self.K2[0, 0], self.K2[1, 1]]))
 
 
 # ----------------------------------------------------------------------------- geometry
@@ -1072,7 +1093,7 @@ def _coerce_config(config) -> SyntheticConfig:
 
 
 def generate_pair(rng: np.random.Generator, config: SyntheticConfig | None = None
-                  ) -> CorrespondenceSet:
+                  ) -> GeneratedPair:
     """Generate one correspondence set of exactly ``config.n_points`` matches.
 
     The scene/cameras/motion are resampled (at most ``config.max_retries`` times) until the
@@ -1111,7 +1132,7 @@ def generate_pair(rng: np.random.Generator, config: SyntheticConfig | None = Non
     x2 = normalize(kp2, res["K2"])
     ys = symmetric_epipolar_distance(x1, x2, E)
     is_inlier = kind == INLIER
-    return CorrespondenceSet(
+    return GeneratedPair(
         kp1=kp1, kp2=kp2, K1=res["K1"], K2=res["K2"], size1=res["size1"], size2=res["size2"],
         R=R, t=t, E=E, xs=np.concatenate([x1, x2], axis=1), ys=ys, is_inlier=is_inlier,
         outlier_kind=kind, patch_id=pid, points3d=X, patch_H=res["patch_H"],
@@ -1126,7 +1147,7 @@ def pair_rng(seed: int, index: int) -> np.random.Generator:
 
 
 def generate_pairs(seed: int, count: int, config: SyntheticConfig | None = None,
-                   start: int = 0) -> list[CorrespondenceSet]:
+                   start: int = 0) -> list[GeneratedPair]:
     """Deterministic list of pairs; pair ``i`` depends only on ``(seed, i)``."""
     cfg = _coerce_config(config)
     return [generate_pair(pair_rng(seed, i), cfg) for i in range(start, start + int(count))]

@@ -7,8 +7,11 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from bclfilter.geometry import (reweighted_eight_point, symmetric_epipolar_distance,
-                        weighted_eight_point)
+from bclfilter.geometry import (
+    reweighted_eight_point,
+    symmetric_epipolar_distance,
+    weighted_eight_point,
+)
 from bclfilter.model.config import BCLNetConfig
 from bclfilter.model.precision import autocast, check_precision, float32_region, resolve_precision
 from bclfilter.model.pruning_module import PruningModule

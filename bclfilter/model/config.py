@@ -8,7 +8,6 @@ import numbers
 from dataclasses import dataclass
 from typing import Any, Mapping
 
-
 #: Sane upper bounds (far above the paper's values) so that a bad config fails with a
 #: ValueError instead of trying to allocate gigabytes.
 LIMITS = {"channels": 1024, "clusters": 4096, "knn": 128, "groups": 128, "heads": 64,
@@ -87,7 +86,7 @@ class BCLNetConfig:
             points (:meth:`kept_sizes`); 0 (the paper, official checkpoints) keeps
             ``floor(n * ratio)`` at every size. A floor M changes nothing where ``N / 4 >= M``
             and keeps more of a small input (ratio-tested matches: N ~ 360 keeps N / 4 ~ 90
-            points, too few for the eight-point; docs/failure_analysis.md, "Follow-up 3").
+            points, too few for the eight-point; docs/decisions.md, "A floor of 256 kept points").
             No parameters.
         heads: attention heads of BCMA (4).
         reduction: channel reduction r of the BCR global branch (4).

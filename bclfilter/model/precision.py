@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
+
 import torch
 
 PRECISIONS = ("fp32", "bf16", "auto")

@@ -44,8 +44,15 @@ from bclfilter.geometry import essential_projection
 from bclfilter.model import BCLNet
 from bclfilter.pipeline.acceptance import msac_score, rejection, verify
 from bclfilter.pipeline.config import CANDIDATES, DEFAULT_BACKEND, PipelineConfig
-from bclfilter.pipeline.refine import (Model, as_model, iteration_bound, narrow_guided,
-                                       ordering_uninformative, refit, select_candidates)
+from bclfilter.pipeline.refine import (
+    Model,
+    as_model,
+    iteration_bound,
+    narrow_guided,
+    ordering_uninformative,
+    refit,
+    select_candidates,
+)
 from bclfilter.robust import EssentialBackend, get_backend
 
 __all__ = ["PipelineResult", "estimate_normalized", "estimate_normalized_batch", "fallback",

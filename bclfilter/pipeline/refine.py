@@ -15,7 +15,8 @@ from bclfilter.pipeline.acceptance import msac_score, verify
 from bclfilter.pipeline.config import PipelineConfig
 from bclfilter.robust import NORMALIZED_CAMERA, EssentialEstimate, import_poselib
 
-__all__ = ["Model", "as_model", "iteration_bound", "narrow_guided", "ordering_uninformative", "pose_of",
+__all__ = ["Model", "as_model", "iteration_bound", "narrow_guided", "ordering_uninformative",
+           "pose_of",
            "refit", "select_candidates"]
 
 

@@ -27,7 +27,8 @@ import torch
 from bclfilter.devices import resolve_device
 from bclfilter.model import BCLNet, BCLNetConfig, from_official
 
-__all__ = ["DEFAULT_WEIGHTS", "ENV_VAR", "RETIRED", "SHIPPED", "WeightsError", "default_weights_path",
+__all__ = ["DEFAULT_WEIGHTS", "ENV_VAR", "RETIRED", "SHIPPED", "WeightsError",
+           "default_weights_path",
            "load_model", "load_state_dict", "resolve_weights", "state_digest"]
 
 _WEIGHTS_DIR = Path(__file__).parent

@@ -14,8 +14,15 @@ from bclfilter.api import core as api
 from bclfilter.api.core import BCLFilter, BCLFilterWarning
 from bclfilter.model import BCLNet, BCLNetConfig
 from bclfilter.pipeline import verify
-from tests.helpers import (K0, fixed_pose_scene, generated_pair, one_camera_pair, oracle_net,
-                           score_net, with_distractors)
+from tests.helpers import (
+    K0,
+    fixed_pose_scene,
+    generated_pair,
+    one_camera_pair,
+    oracle_net,
+    score_net,
+    with_distractors,
+)
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 

@@ -293,8 +293,8 @@ def test_loader_reproduces_shared_poselib_baseline(shared_data):
     """The shared README: PoseLib 2.0.5 on plain NN, gaps 2-4, 1 px: mAP5 95.0, median 0.25
     deg (about 100 s on a busy 2-core machine: PoseLib runs up to 100k iterations)."""
     poselib = pytest.importorskip("poselib")
-    from bclfilter.geometry import pose_error_deg
     from bclfilter.bench.metrics import summarize
+    from bclfilter.geometry import pose_error_deg
 
     d = shared_data / "strecha"
     if not d.is_dir():

@@ -7,8 +7,8 @@ import pytest
 
 from bclfilter.bench import suites
 from bclfilter.bench.hdf5 import PairRecord, write_pairs
-from bclfilter.bench.synthetic import SyntheticConfig, generate_pairs
 from bclfilter.bench.suites import RATIO_BUCKETS, SUITES, bucket_of, load_suite
+from bclfilter.bench.synthetic import SyntheticConfig, generate_pairs
 
 pytest.importorskip("h5py")
 

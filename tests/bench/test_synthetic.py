@@ -16,7 +16,7 @@ from bclfilter.bench.synthetic import (
     LOCAL_CONSISTENT,
     NEAR_MISS,
     UNIFORM,
-    CorrespondenceSet,
+    GeneratedPair,
     SyntheticConfig,
     SyntheticGenerationError,
     generate_pair,
@@ -34,7 +34,7 @@ ARRAY_FIELDS = ("kp1", "kp2", "K1", "K2", "R", "t", "E", "xs", "ys", "is_inlier"
 # ----------------------------------------------------------------------------- helpers
 
 
-def to_cam2(p: CorrespondenceSet, X):
+def to_cam2(p: GeneratedPair, X):
     return X @ p.R.T + p.baseline * p.t
 
 
@@ -263,7 +263,7 @@ def test_correspondences_are_shuffled():
 # ----------------------------------------------------------------------------- determinism
 
 
-def _same(a: CorrespondenceSet, b: CorrespondenceSet) -> bool:
+def _same(a: GeneratedPair, b: GeneratedPair) -> bool:
     return all(np.array_equal(getattr(a, f), getattr(b, f), equal_nan=True)
                for f in ARRAY_FIELDS if getattr(a, f).dtype.kind == "f") and all(
         np.array_equal(getattr(a, f), getattr(b, f))

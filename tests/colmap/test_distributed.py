@@ -15,9 +15,8 @@ pytestmark = pytest.mark.slow
 pycolmap = pytest.importorskip("pycolmap")
 ray = pytest.importorskip("ray")
 
-from tests.colmap.helpers import build_database, read_rows  # noqa: E402
-
 from bclfilter.colmap import verify_database  # noqa: E402
+from tests.colmap.helpers import build_database, read_rows  # noqa: E402
 
 
 @pytest.fixture(scope="module")

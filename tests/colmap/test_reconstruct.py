@@ -10,10 +10,9 @@ import pytest
 
 pycolmap = pytest.importorskip("pycolmap")
 
-from tests.colmap.helpers import STRECHA, pinhole_params, read_rows  # noqa: E402
-
 from bclfilter.cli import main as cli_main  # noqa: E402
 from bclfilter.colmap import reconstruct  # noqa: E402
+from tests.colmap.helpers import STRECHA, pinhole_params, read_rows  # noqa: E402
 
 
 def _gt_centres(scene: str) -> dict:

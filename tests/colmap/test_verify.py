@@ -11,14 +11,11 @@ import pytest
 
 pycolmap = pytest.importorskip("pycolmap")
 
-from tests.colmap.helpers import build_database, raw_matches, read_rows  # noqa: E402
-
 from bclfilter.cli import main as cli_main  # noqa: E402
-from bclfilter.colmap import (ColmapVerificationWarning, MissingExtraError,  # noqa: E402
-                              read_pairs_file)
-from bclfilter.colmap import verify_database as _verify_database  # noqa: E402
+from bclfilter.colmap import ColmapVerificationWarning, MissingExtraError, read_pairs_file  # noqa: E402
 from bclfilter.colmap import verify as verify_mod  # noqa: E402
-
+from bclfilter.colmap import verify_database as _verify_database  # noqa: E402
+from tests.colmap.helpers import build_database, raw_matches, read_rows  # noqa: E402
 
 
 def verify_database(*args, **kwargs):

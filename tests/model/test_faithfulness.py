@@ -19,8 +19,7 @@ import pytest
 import torch
 
 from bclfilter.geometry import symmetric_epipolar_distance, weighted_eight_point
-from bclfilter.model import BCLNet, BCLNetConfig, from_official
-from bclfilter.model import graph_conv
+from bclfilter.model import BCLNet, BCLNetConfig, from_official, graph_conv
 
 OWN_VECTOR = Path(__file__).parent / "data" / "bclnet_regression_vector.pt"
 

@@ -5,8 +5,12 @@ import numpy as np
 import pytest
 
 from bclfilter.geometry import essential_from_pose, essential_projection, rotation_error_deg
-from bclfilter.pipeline import (PipelineConfig, estimate_normalized, estimate_normalized_batch,
-                                verify)
+from bclfilter.pipeline import (
+    PipelineConfig,
+    estimate_normalized,
+    estimate_normalized_batch,
+    verify,
+)
 from tests.helpers import EssentialNet, normalized_pair, oracle_net
 
 CONFIG = PipelineConfig()

@@ -7,11 +7,21 @@ import pytest
 
 from bclfilter.geometry import essential_from_pose, essential_projection, rotation_error_deg
 from bclfilter.pipeline import PipelineConfig, estimate_normalized, msac_score, verify
-from bclfilter.pipeline.refine import (Model, narrow_guided, ordering_uninformative, refit,
-                                       select_candidates)
+from bclfilter.pipeline.refine import (
+    Model,
+    narrow_guided,
+    ordering_uninformative,
+    refit,
+    select_candidates,
+)
 from bclfilter.robust import get_backend
-from tests.helpers import (adversarial_net, generated_pair, normalized_pair, oracle_net,
-                           random_order_net)
+from tests.helpers import (
+    adversarial_net,
+    generated_pair,
+    normalized_pair,
+    oracle_net,
+    random_order_net,
+)
 
 CONFIG = PipelineConfig()
 

@@ -4,8 +4,8 @@ import math
 
 import torch
 
-from weights_tools.loss import BCLNetLoss, classification_loss, essential_loss, stage_labels
 from bclfilter.model import BCLNetOutput
+from weights_tools.loss import BCLNetLoss, classification_loss, essential_loss, stage_labels
 
 
 def _bce(z, y, pw=1.0):

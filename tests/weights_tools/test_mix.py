@@ -8,6 +8,13 @@ import numpy as np
 import pytest
 
 from bclfilter.bench import synthetic as syn
+from bclfilter.bench.synthetic import (
+    UNIFORM,
+    SyntheticConfig,
+    generate_pair,
+    pair_rng,
+    rotation_angle_deg,
+)
 from weights_tools.data.mix import (
     MATCHING_STYLES,
     SCENARIOS,
@@ -15,13 +22,6 @@ from weights_tools.data.mix import (
     sample_n,
     sample_v2_batch,
     scenario_config,
-)
-from bclfilter.bench.synthetic import (
-    UNIFORM,
-    SyntheticConfig,
-    generate_pair,
-    pair_rng,
-    rotation_angle_deg,
 )
 
 THR = 1e-4

@@ -9,9 +9,9 @@ import cv2
 import numpy as np
 import pytest
 
+from bclfilter.bench.synthetic import pair_rng, rotation_angle_deg
 from weights_tools.data.pool import PoolReader, fill_pool, render_pool_pair
 from weights_tools.data.rendered import RenderConfig, render_pair
-from bclfilter.bench.synthetic import pair_rng, rotation_angle_deg
 
 THR = 1e-4
 

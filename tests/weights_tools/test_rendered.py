@@ -7,16 +7,15 @@ import numpy as np
 import pytest
 
 from bclfilter.bench.hdf5 import read_pairs, write_pairs
+from bclfilter.bench.synthetic import GeneratedPair, pair_rng
+from tests.helpers import skew
 from weights_tools.data.rendered import (
     RenderConfig,
-    RenderedPair,
     generate_rendered_pairs,
     load_textures,
     match_features,
     render_pair,
 )
-from bclfilter.bench.synthetic import pair_rng
-from tests.helpers import skew
 
 THR = 1e-4
 SMALL = RenderConfig.from_dict({"image_size": (320, 240), "n_features": 500})
@@ -33,12 +32,12 @@ def _one_cv_thread():
 
 
 @pytest.fixture(scope="module")
-def small_pairs() -> list[RenderedPair]:
+def small_pairs() -> list[GeneratedPair]:
     return generate_rendered_pairs(7, 3, SMALL)
 
 
 @pytest.fixture(scope="module")
-def full_pair() -> RenderedPair:
+def full_pair() -> GeneratedPair:
     return generate_rendered_pairs(3, 1)[0]
 
 
@@ -53,7 +52,7 @@ def sym_epi(K1, K2, E, kp1, kp2):
                   + 1 / (l1[:, 0] ** 2 + l1[:, 1] ** 2 + 1e-15))
 
 
-def line_distance_px(p: RenderedPair, kp1, kp2):
+def line_distance_px(p: GeneratedPair, kp1, kp2):
     """Distance (pixels) of kp2 from the epipolar line of kp1 in image 2."""
     F = np.linalg.inv(p.K2).T @ p.E @ np.linalg.inv(p.K1)
     lines = np.column_stack([kp1, np.ones(len(kp1))]) @ F.T

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 import torch
 
-from weights_tools.loss import BCLNetLoss
 from bclfilter.model import BCLNet, BCLNetConfig
+from weights_tools.loss import BCLNetLoss
 from weights_tools.train import build_parser, synthetic_source, to_tensors, train
 
 SMALL = ["--clusters", "8", "--batch", "2", "--n", "64", "--val-pairs", "2", "--val-n", "64",

@@ -58,7 +58,7 @@ _COMMON: dict[str, Any] = {
 #: geometric scenarios: a scene preset plus overrides of :class:`SyntheticConfig`
 SCENARIOS: dict[str, tuple[str, dict[str, Any]]] = {
     # up to 60 deg, not skewed to small angles: real photo pairs re-aim at the scene while
-    # moving sideways (Strecha gaps 2-4: median 27 deg; docs/failure_analysis.md, section 3)
+    # moving sideways (Strecha gaps 2-4: median 27 deg; docs/failure_analysis.md)
     "outdoor": ("outdoor", {"max_rotation_deg": 60.0, "rotation_power": 1.0}),
     "indoor_wide": ("indoor", {"baseline_ratio_range": (0.15, 1.2), "fixation_prob": 0.9,
                                "max_rotation_deg": 60.0, "rotation_power": 1.5}),

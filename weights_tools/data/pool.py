@@ -82,9 +82,8 @@ def pool_key(variant: str) -> str:
     textures and the OpenCV version."""
     import cv2
 
-    from weights_tools.data import rendered
-
     from bclfilter.bench import synthetic
+    from weights_tools.data import rendered
     from weights_tools.data.rendered import texture_dir
 
     h = hashlib.sha256(json.dumps({"variant": variant, "opencv": cv2.__version__,
@@ -101,8 +100,8 @@ def render_pool_pair(seed: int, index: int, variant: str = "v2") -> dict:
     """Pool pair ``index``: arrays ``xs (M, 4)`` float64, ``ys (M,)``, ``ratios (M,)``,
     ``mutuals (M,)`` bool, ``R (3, 3)``, ``t (3,)``, ``K1``, ``K2 (3, 3)``, ``size (2,)`` and the
     scene name; ``M`` = SIFT keypoints of image 1."""
-    from weights_tools.data.rendered import render_pair
     from bclfilter.bench.synthetic import pair_rng
+    from weights_tools.data.rendered import render_pair
 
     rng = pair_rng(seed, index)
     cfg = _variant_config(rng, variant)

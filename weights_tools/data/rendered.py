@@ -33,8 +33,9 @@ matchings of 2000 x 2000 descriptors); see ``bclfilter.bench.suites`` for the ca
 
 Public API
 ----------
-``RenderConfig`` (frozen dataclass), ``RenderedPair`` (dataclass), ``render_pair(rng, config)``,
-``generate_rendered_pairs(seed, count, config)``, ``match_features(img1, img2, ...)``,
+``RenderConfig`` (frozen dataclass), ``render_pair(rng, config)`` and
+``generate_rendered_pairs(seed, count, config)`` (``bclfilter.bench.synthetic.GeneratedPair``),
+``match_features(img1, img2, ...)``,
 ``load_textures()``, ``texture_dir()``.
 """
 
@@ -51,14 +52,18 @@ from typing import Any
 import cv2
 import numpy as np
 
-from bclfilter.bench.hdf5 import PairRecord
-from bclfilter.bench.synthetic import essential_from_motion, normalize, pair_rng, sample_fov, \
-    symmetric_epipolar_distance
+from bclfilter.bench.synthetic import (
+    GeneratedPair,
+    essential_from_motion,
+    normalize,
+    pair_rng,
+    sample_fov,
+    symmetric_epipolar_distance,
+)
 
 __all__ = [
     "RenderConfig",
     "RenderGenerationError",
-    "RenderedPair",
     "generate_rendered_pairs",
     "load_textures",
     "match_features",
@@ -196,70 +201,6 @@ class RenderConfig:
 
 
 # ----------------------------------------------------------------------------- output
-
-
-@dataclass
-class RenderedPair:
-    """One rendered image pair with ``N`` putative matches (N = SIFT keypoints of image 1).
-
-    Attributes:
-        kp1, kp2: ``(N, 2)`` float64 pixel keypoints; ``kp2[i]`` is the nearest neighbour in
-            image 2 of keypoint ``i`` of image 1.
-        K1, K2: ``(3, 3)`` float64 intrinsics. size1, size2: ``(w, h)`` image sizes.
-        R: ``(3, 3)``, t: ``(3,)`` unit, with ``X2 = R X1 + baseline * t``.
-        E: ``(3, 3)`` ground-truth essential matrix ``[t]x R``.
-        xs: ``(N, 4)`` float64 normalized ``[x1, y1, x2, y2]``.
-        ys: ``(N,)`` squared symmetric epipolar distance under ``E`` (inlier if < 1e-4).
-        ratios: ``(N,)`` Lowe ratio, 1st / 2nd nearest descriptor distance, in [0, 1].
-        mutuals: ``(N,)`` bool, keypoint ``i`` is also the nearest neighbour of its match.
-        kp2_true: ``(N, 2)`` where the scene point seen at ``kp1`` projects in view 2
-            (NaN where kp1 sees no surface). gt_visible: ``(N,)`` bool, that projection is
-            inside image 2 and not occluded.
-        inlier_ratio: fraction of ``ys < 1e-4``.
-        baseline: ``|t_raw|`` (metres); baseline_ratio: baseline / fixation depth.
-        scene: 'street' | 'room' | 'facade'.
-        images: ``(img1, img2)`` uint8 ``(h, w)`` grayscale images when asked, else None.
-        meta: per-pair sampling details (photometric parameters, retries, ...).
-    """
-
-    kp1: np.ndarray
-    kp2: np.ndarray
-    K1: np.ndarray
-    K2: np.ndarray
-    size1: tuple[int, int]
-    size2: tuple[int, int]
-    R: np.ndarray
-    t: np.ndarray
-    E: np.ndarray
-    xs: np.ndarray
-    ys: np.ndarray
-    ratios: np.ndarray
-    mutuals: np.ndarray
-    kp2_true: np.ndarray
-    gt_visible: np.ndarray
-    inlier_ratio: float
-    baseline: float
-    baseline_ratio: float
-    scene: str
-    images: tuple[np.ndarray, np.ndarray] | None = None
-    meta: dict[str, Any] = field(default_factory=dict)
-
-    @property
-    def n(self) -> int:
-        return int(self.kp1.shape[0])
-
-    def labels(self, threshold: float = 1e-4) -> np.ndarray:
-        """``(N,)`` bool ground-truth labels ``ys < threshold``."""
-        return self.ys < threshold
-
-    def to_record(self) -> PairRecord:
-        """The pair in the OANet HDF5 layout (absolute principal points, focal ``(fx, fy)``)."""
-        return PairRecord(
-            xs=self.xs, ys=self.ys, R=self.R, t=self.t, ratios=self.ratios,
-            mutuals=self.mutuals.astype(np.float32),
-            cx1=self.K1[0, 2], cy1=self.K1[1, 2], cx2=self.K2[0, 2], cy2=self.K2[1, 2],
-            f1=np.array([self.K1[0, 0], self.K1[1, 1]]), f2=np.array([self.K2[0, 0],
-                                                                     self.K2[1, 1]]))
 
 
 # ----------------------------------------------------------------------------- textures
@@ -924,7 +865,7 @@ def _try_pair(rng, cfg: RenderConfig, textures, return_images: bool):
     # diagnosis: where the surface point seen at kp1 lands in view 2 (occlusion-tested)
     Xw = _surface_points(kp1, K1, R1, t1, pid1, scene)
     vis, kp2_true = _visible_in_view(Xw, K2, R2, t2, zbuf2, return_projection=True)
-    pair = RenderedPair(
+    pair = GeneratedPair(
         kp1=kp1, kp2=kp2, K1=K1, K2=K2, size1=(w, h), size2=(w, h), R=R, t=t, E=E,
         xs=np.column_stack([x1, x2]), ys=ys, ratios=m["ratios"], mutuals=m["mutuals"],
         kp2_true=kp2_true, gt_visible=vis, inlier_ratio=float(np.mean(ys < cfg.label_threshold)),
@@ -936,13 +877,13 @@ def _try_pair(rng, cfg: RenderConfig, textures, return_images: bool):
 
 
 def render_pair(rng: np.random.Generator, config: RenderConfig | None = None, *,
-                return_images: bool = False) -> RenderedPair:
+                return_images: bool = False) -> GeneratedPair:
     """Render and match one pair, retrying scene / camera draws that are not usable.
 
     Args:
         rng: the random generator (consumed).
         config: a :class:`RenderConfig` (default: ``RenderConfig()``).
-        return_images: keep the two rendered uint8 images in ``RenderedPair.images``.
+        return_images: keep the two rendered uint8 images in ``GeneratedPair.images``.
 
     Raises:
         RenderGenerationError: after ``config.max_retries`` unusable draws.
@@ -963,7 +904,7 @@ def render_pair(rng: np.random.Generator, config: RenderConfig | None = None, *,
 
 def generate_rendered_pairs(seed: int, count: int, config: RenderConfig | None = None,
                             start: int = 0, *, return_images: bool = False
-                            ) -> list[RenderedPair]:
+                            ) -> list[GeneratedPair]:
     """Deterministic list of pairs ``start .. start + count - 1``; pair ``i`` depends only on
     ``(seed, i)`` (``np.random.SeedSequence(seed, spawn_key=(i,))``)."""
     if int(count) < 0:
