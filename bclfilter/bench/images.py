@@ -69,6 +69,8 @@ DEFAULT_N_FEATURES = 2000
 DEFAULT_CONTRAST_THRESHOLD = 1e-5
 #: ``images:strecha-mini`` names the shipped set.
 STRECHA_MINI = "strecha-mini"
+#: ``gaps`` value (and bucket) of the pairs a scene's ``pairs.json`` lists.
+COVISIBLE = "covisible"
 
 _FEATURE_FORMAT = 1
 
@@ -549,6 +551,29 @@ def parse_gaps(gaps) -> tuple[int, ...]:
     return tuple(sorted(set(items)))
 
 
+def covisible_pairs(scene: Scene) -> list[tuple[str, str]]:
+    """The image pairs a scene's ``pairs.json`` lists (``weights_tools.real_data`` writes it
+    from the SfM model's covisibility): ``[(name1, name2), ...]``.
+
+    Raises:
+        FileNotFoundError: no ``pairs.json``. ValueError: a pair names an image without a
+            camera.
+    """
+    path = scene.path / "pairs.json"
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such file (--gaps covisible needs the scene's "
+                                "pairs.json)")
+    out = []
+    for entry in json.loads(path.read_text())["pairs"]:
+        a, b = entry["images"]
+        missing = [n for n in (a, b) if n not in scene.cameras]
+        if missing:
+            raise ValueError(f"{path}: pair {a, b} names image(s) {missing} that "
+                             "cameras.json lacks")
+        out.append((a, b))
+    return out
+
+
 def _resolve_dir(spec: str) -> Path:
     return strecha_mini_dir() if spec == STRECHA_MINI else Path(spec).expanduser()
 
@@ -564,7 +589,8 @@ def load_images_suite(spec: str, *, gaps=None, ratio: float | None = None, mutua
     Args:
         spec: a scene folder, a folder of scene folders, or ``"strecha-mini"`` (the shipped
             set, :func:`strecha_mini_dir`).
-        gaps: see :func:`parse_gaps`; default ``(2, 3, 4)``.
+        gaps: see :func:`parse_gaps`; default ``(2, 3, 4)``; ``"covisible"``: the pairs each
+            scene's ``pairs.json`` lists (:func:`covisible_pairs`).
         ratio: Lowe ratio test on the nearest-neighbour matches (None: plain NN).
         mutual: keep only mutual nearest neighbours.
         n_features, contrast_threshold: SIFT settings.
@@ -580,7 +606,8 @@ def load_images_suite(spec: str, *, gaps=None, ratio: float | None = None, mutua
         ValueError: malformed ``cameras.json``, bad ``gaps`` / ``ratio``, a scene with fewer
             images than the smallest gap needs.
     """
-    gap_list = parse_gaps(gaps)
+    covisible = isinstance(gaps, str) and gaps.strip() == COVISIBLE
+    gap_list = () if covisible else parse_gaps(gaps)
     if ratio is not None and not (isinstance(ratio, (int, float)) and 0 < ratio <= 1):
         raise ValueError(f"ratio must be a number in (0, 1] or None, got {ratio!r}")
     if not isinstance(mutual, bool):
@@ -588,12 +615,16 @@ def load_images_suite(spec: str, *, gaps=None, ratio: float | None = None, mutua
     scenes = find_scenes(_resolve_dir(spec))
     plan = []
     for sc in scenes:
+        if covisible:
+            plan += [(sc, a, b, 0) for a, b in covisible_pairs(sc)]
+            continue
         names = sc.images
         for g in gap_list:
             plan += [(sc, names[i], names[i + g], g) for i in range(len(names) - g)]
     if not plan:
-        raise ValueError(f"images:{spec}: no image pairs with gaps {list(gap_list)} (scenes "
-                         f"have {[len(s.images) for s in scenes]} images)")
+        chosen = "covisible pairs (pairs.json)" if covisible else f"gaps {list(gap_list)}"
+        raise ValueError(f"images:{spec}: no image pairs with {chosen} (scenes have "
+                         f"{[len(s.images) for s in scenes]} images)")
     if limit is not None:
         plan = plan[:limit]
     needed = list(dict.fromkeys((sc.path / n) for sc, a, b, _ in plan for n in (a, b)))
@@ -608,12 +639,18 @@ def load_images_suite(spec: str, *, gaps=None, ratio: float | None = None, mutua
              for k, (sc, a, b, g) in enumerate(plan)]
     matching = "plain nearest neighbour" + (f", Lowe ratio {ratio:g}" if ratio else "") + (
         ", mutual" if mutual else "")
-    desc = (f"{len(scenes)} scene(s) ({', '.join(s.name for s in scenes)}), pairs {list(gap_list)}"
-            f" images apart, SIFT {n_features} (contrastThreshold {contrast_threshold:g}), "
-            f"{matching}")
+    which = "covisible pairs (pairs.json)" if covisible else \
+        f"pairs {list(gap_list)} images apart"
+    desc = (f"{len(scenes)} scene(s) ({', '.join(s.name for s in scenes)}), {which}, "
+            f"SIFT {n_features} (contrastThreshold {contrast_threshold:g}), {matching}")
     info = {"path": str(_resolve_dir(spec)), "scenes": [s.name for s in scenes],
-            "gaps": list(gap_list), "ratio": ratio, "mutual": mutual, "n_features": n_features,
+            "gaps": COVISIBLE if covisible else list(gap_list), "ratio": ratio,
+            "mutual": mutual, "n_features": n_features,
             "contrast_threshold": contrast_threshold, "images": len(needed),
             "labels": "ys: squared symmetric epipolar distance (normalized), inlier < 1e-4; "
                       "sampson_px: Sampson distance in pixels"}
-    return Suite(f"images:{spec}", desc, tuple(f"gap {g}" for g in gap_list), pairs, info)
+    buckets = (COVISIBLE,) if covisible else tuple(f"gap {g}" for g in gap_list)
+    if covisible:
+        for p in pairs:
+            p.bucket = COVISIBLE
+    return Suite(f"images:{spec}", desc, buckets, pairs, info)

@@ -536,7 +536,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
                              "h5:PATH (an OANet-layout HDF5 file), images:DIR (scene folders "
                              "with cameras.json) or images:strecha-mini; default synthetic-v1")
     parser.add_argument("--gaps", default=None,
-                        help="images: suites: pair gaps, e.g. 2,3,4 (default) or 5-6")
+                        help="images: suites: pair gaps, e.g. 2,3,4 (default) or 5-6; 'covisible': "
+                             "the pairs of each scene's pairs.json (weights_tools.real_data)")
     parser.add_argument("--ratio", type=float, default=None,
                         help="images: suites: Lowe ratio test on the NN matches (default none)")
     parser.add_argument("--mutual", action="store_true",

@@ -317,3 +317,21 @@ def test_loader_reproduces_shared_poselib_baseline(shared_data):
     print(f"PoseLib defaults, plain NN, gaps 2-4: mAP5 {100 * res['mAP5']:.1f}, median {med:.2f}")
     assert 100 * res["mAP5"] > 88.0  # measured 95.0
     assert med < 0.5  # measured 0.25
+
+
+def test_covisible_pairs_come_from_the_scenes_pairs_json(tmp_path, feature_cache):
+    (tmp_path / "s").mkdir()
+    d = _scene(tmp_path / "s", {k: v for k, v in _cams("fountain-P11").items() if k < "0004.jpg"},
+               images=("0000.jpg", "0001.jpg", "0002.jpg", "0003.jpg"))
+    with pytest.raises(FileNotFoundError, match="pairs.json"):
+        load_suite(f"images:{d}", gaps="covisible")
+    listed = [["0000.jpg", "0003.jpg"], ["0001.jpg", "0002.jpg"]]
+    (d / "pairs.json").write_text(json.dumps({"pairs": [{"images": p, "overlap": 0.5}
+                                                        for p in listed]}))
+    suite = load_suite(f"images:{d}", gaps="covisible", cache_directory=feature_cache)
+    assert suite.buckets == ("covisible",)
+    assert [[p.image1, p.image2] for p in suite] == listed
+    assert {p.bucket for p in suite} == {"covisible"}
+    (d / "pairs.json").write_text(json.dumps({"pairs": [{"images": ["0000.jpg", "0009.jpg"]}]}))
+    with pytest.raises(ValueError, match="0009.jpg"):
+        load_suite(f"images:{d}", gaps="covisible")
