@@ -263,36 +263,50 @@ def pinhole_cameras(rec) -> dict[str, dict]:
     return cams
 
 
+def _reconstruct(scene: Path, meta: dict, num_threads: int, seed: int) -> Path:
+    """COLMAP on ``raw/``; the largest model, undistorted into ``sfm/undistorted``."""
+    import pycolmap
+
+    from bclfilter.colmap import reconstruct
+
+    raw, work = scene / "raw", scene / "sfm"
+    sizes = {cv2.imread(str(p), cv2.IMREAD_REDUCED_GRAYSCALE_8).shape for p in raw.glob("*.jpg")}
+    focals = set(meta.get("focal_px", {}).values())
+    # one camera for all images only when they share a size (and, with EXIF, a focal length)
+    single = len(sizes) == 1 and len(focals) <= 1
+    params = None
+    if single and focals and len(meta["focal_px"]) == len(meta["images"]):
+        h, w = cv2.imread(str(next(raw.glob("*.jpg")))).shape[:2]
+        params = f"{focals.pop()},{w / 2},{h / 2},0"          # SIMPLE_RADIAL: f, cx, cy, k
+    res = reconstruct(raw, work, verification="colmap", single_camera=single, overwrite=True,
+                      camera_params=params, num_threads=num_threads, seed=seed,
+                      progress=False)
+    if not res["reconstructions"]:
+        raise RuntimeError(f"{scene}: COLMAP registered no model")
+    k, _ = max(res["reconstructions"].items(), key=lambda kv: kv[1].num_reg_images())
+    undistorted = work / "undistorted"
+    shutil.rmtree(undistorted, ignore_errors=True)
+    pycolmap.undistort_images(str(undistorted), str(res["sparse"] / str(k)), str(raw))
+    return undistorted
+
+
 def build_scene(scene: str | Path, *, filters: FilterConfig = FilterConfig(),
-                pairs: PairConfig = PairConfig(), num_threads: int = -1, seed: int = 0) -> dict:
+                pairs: PairConfig = PairConfig(), num_threads: int = -1, seed: int = 0,
+                reuse_model: bool = False) -> dict:
     """``raw/`` -> the undistorted ``*.jpg``, ``cameras.json``, ``pairs.json`` (module
-    docstring).
+    docstring). ``reuse_model`` keeps an existing ``sfm/undistorted`` model and only
+    filters and chooses the pairs again.
 
     Returns:
         The summary written into ``pairs.json``: images registered, points kept, pairs.
     """
     import pycolmap
 
-    from bclfilter.colmap import reconstruct
-
     scene = Path(scene)
-    raw, work = scene / "raw", scene / "sfm"
     meta = json.loads((scene / "source.json").read_text())
-    params = None
-    focals = set(meta.get("focal_px", {}).values())
-    sizes = {cv2.imread(str(p)).shape[:2] for p in sorted(raw.glob("*.jpg"))[:1]}
-    if len(focals) == 1 and len(meta["focal_px"]) == len(meta["images"]):
-        (h, w), = sizes
-        params = f"{focals.pop()},{w / 2},{h / 2},0"          # SIMPLE_RADIAL: f, cx, cy, k
-    res = reconstruct(raw, work, verification="colmap", single_camera=True, overwrite=True,
-                      camera_params=params, num_threads=num_threads, seed=seed,
-                      progress=False)
-    if not res["reconstructions"]:
-        raise RuntimeError(f"{scene}: COLMAP registered no model")
-    k, rec = max(res["reconstructions"].items(), key=lambda kv: kv[1].num_reg_images())
-    undistorted = work / "undistorted"
-    shutil.rmtree(undistorted, ignore_errors=True)
-    pycolmap.undistort_images(str(undistorted), str(res["sparse"] / str(k)), str(raw))
+    undistorted = scene / "sfm" / "undistorted"
+    if not (reuse_model and (undistorted / "sparse").is_dir()):
+        undistorted = _reconstruct(scene, meta, num_threads, seed)
     rec = pycolmap.Reconstruction(str(undistorted / "sparse"))
     centres = {i: np.asarray(rec.image(i).projection_center(), np.float64)
                for i in rec.reg_image_ids()}
@@ -334,13 +348,17 @@ def main(argv: list[str] | None = None) -> int:
     bu = sub.add_parser("build", help="COLMAP, filter, undistort, cameras.json, pairs.json")
     bu.add_argument("scene", type=Path)
     bu.add_argument("--threads", type=int, default=-1)
+    bu.add_argument("--max-pairs", type=int, default=PairConfig.max_pairs)
+    bu.add_argument("--reuse-model", action="store_true",
+                    help="keep sfm/undistorted; only filter and choose the pairs again")
     args = ap.parse_args(argv)
     if args.cmd == "extract":
         src = load_sources()[args.source]
         meta = extract_images(args.git_dir, src, args.out / src.id, max_side=args.max_side)
         print(f"{src.id}: {len(meta['images'])} images -> {args.out / src.id / 'raw'}")
     else:
-        s = build_scene(args.scene, num_threads=args.threads)
+        s = build_scene(args.scene, num_threads=args.threads, reuse_model=args.reuse_model,
+                        pairs=PairConfig(max_pairs=args.max_pairs))
         print(f"{s['source']}: {s['registered']} / {s['images']} images registered, "
               f"{s['trusted_points']} of {s['points']} points trusted, {len(s['pairs'])} pairs")
     return 0

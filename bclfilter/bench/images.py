@@ -69,7 +69,7 @@ DEFAULT_N_FEATURES = 2000
 DEFAULT_CONTRAST_THRESHOLD = 1e-5
 #: ``images:strecha-mini`` names the shipped set.
 STRECHA_MINI = "strecha-mini"
-#: ``gaps`` value (and bucket) of the pairs a scene's ``pairs.json`` lists.
+#: ``gaps`` value of the pairs a scene's ``pairs.json`` lists (bucketed by scene).
 COVISIBLE = "covisible"
 
 _FEATURE_FORMAT = 1
@@ -600,6 +600,7 @@ def load_images_suite(spec: str, *, gaps=None, ratio: float | None = None, mutua
 
     Returns:
         A :class:`~bclfilter.bench.pairs.Suite` of :class:`ImagePair`, buckets ``"gap 2"``, ...
+        (with ``gaps="covisible"``: one bucket per scene, the scene's name)
 
     Raises:
         FileNotFoundError: no such folder, no scene in it, or an image is missing.
@@ -649,8 +650,9 @@ def load_images_suite(spec: str, *, gaps=None, ratio: float | None = None, mutua
             "contrast_threshold": contrast_threshold, "images": len(needed),
             "labels": "ys: squared symmetric epipolar distance (normalized), inlier < 1e-4; "
                       "sampson_px: Sampson distance in pixels"}
-    buckets = (COVISIBLE,) if covisible else tuple(f"gap {g}" for g in gap_list)
-    if covisible:
+    buckets = tuple(f"gap {g}" for g in gap_list)
+    if covisible:  # one bucket per scene: the held-out scenes are judged one by one
+        buckets = tuple(s.name for s in scenes)
         for p in pairs:
-            p.bucket = COVISIBLE
+            p.bucket = p.scene
     return Suite(f"images:{spec}", desc, buckets, pairs, info)

@@ -329,9 +329,9 @@ def test_covisible_pairs_come_from_the_scenes_pairs_json(tmp_path, feature_cache
     (d / "pairs.json").write_text(json.dumps({"pairs": [{"images": p, "overlap": 0.5}
                                                         for p in listed]}))
     suite = load_suite(f"images:{d}", gaps="covisible", cache_directory=feature_cache)
-    assert suite.buckets == ("covisible",)
+    assert suite.buckets == ("s",)                  # one bucket per scene
     assert [[p.image1, p.image2] for p in suite] == listed
-    assert {p.bucket for p in suite} == {"covisible"}
+    assert {p.bucket for p in suite} == {"s"}
     (d / "pairs.json").write_text(json.dumps({"pairs": [{"images": ["0000.jpg", "0009.jpg"]}]}))
     with pytest.raises(ValueError, match="0009.jpg"):
         load_suite(f"images:{d}", gaps="covisible")
