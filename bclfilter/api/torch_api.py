@@ -21,7 +21,7 @@
   and becomes ``threshold / f`` with ``f`` the mean of both cameras' ``fx, fy``; an inlier has
   a squared Sampson distance ``<= (threshold / f) ** 2``; a pair with fewer valid points than
   the network accepts (32), without weights, or with a degenerate network result falls back
-  to the named estimator (``bclfilter.pipeline.core.FALLBACK_BACKEND`` without one) on its
+  to the named estimator (``bclfilter.pipeline.config.DEFAULT_BACKEND`` without one) on its
   valid points, reported in ``out["fallback"]`` and by a
   ``BCLFilterWarning``. With a float64 model (``model.double()``) every pair's result equals
   ``find_essential_bcl(..., refine=refine)`` on that pair alone (tested).

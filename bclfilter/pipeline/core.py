@@ -385,7 +385,7 @@ def estimate_normalized(model: BCLNet | None, x1n: np.ndarray, x2n: np.ndarray,
         prob, max_iters: passed to the refinement and the fallback.
         device: where the network runs; must be the model's device (default).
         focal: the (mean) focal length in pixels the points were normalized with. When given,
-            OpenCV estimators run in a pixel-scaled frame (``PixelFrameBackend``), where
+            OpenCV estimators run in a pixel-scaled frame (``OpenCVBackend(focal=)``), where
             OpenCV 5's USAC behaves as on pixel input; ``None``: on the normalized points.
         no_model_reason: the ``fallback`` text when ``model`` is ``None``.
         prior: optional ``(N,)`` bool, the matches an independent filter accepts (AdaLAM on
