@@ -6,6 +6,7 @@ is never trained on). A scene is built in two steps:
 
     python -m weights_tools.real_data extract SOURCE --git-dir DIR --out data/real
     python -m weights_tools.real_data build data/real/SOURCE
+    python -m weights_tools.real_data export data/real/A data/real/B --out real-train.hdf5
 
 ``extract`` copies the images at ``commit:path`` of a git checkout (``--git-dir``), with their
 EXIF orientation applied and the long side at most 1024 px, into ``SCENE/raw/``, and writes
@@ -17,8 +18,10 @@ PINHOLE cameras, and writes the scene in the format of the ``images:`` suites:
 ``SCENE/*.jpg``, ``SCENE/cameras.json`` and ``SCENE/pairs.json``, the pairs chosen by
 covisibility (the share of the smaller image's points the two images both see, MegaDepth's
 overlap score, with the median triangulation angle of those points). The built scene is
-then ``bclfilter bench --suite images:data/real/SOURCE --gaps covisible``. The built data
-live outside git: they are rebuilt from the manifest.
+then ``bclfilter bench --suite images:data/real/SOURCE --gaps covisible``, and ``export``
+writes the pairs of training scenes, matched by SIFT in each style (plain, ratio 0.8, mutual
+nearest neighbour), as OANet-layout HDF5 (``weights_tools.train --h5``). The built data live
+outside git: they are rebuilt from the manifest.
 """
 
 from __future__ import annotations
@@ -33,8 +36,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-__all__ = ["FilterConfig", "PairConfig", "Source", "build_scene", "covisible_pairs",
-           "extract_images", "filter_points", "load_sources", "pinhole_cameras"]
+__all__ = ["STYLES", "FilterConfig", "PairConfig", "Source", "build_scene", "covisible_pairs",
+           "export_pairs", "extract_images", "filter_points", "load_sources", "pinhole_cameras"]
 
 MANIFEST = Path(__file__).with_name("real_sources.json")
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png")
@@ -336,6 +339,42 @@ def build_scene(scene: str | Path, *, filters: FilterConfig = FilterConfig(),
     return summary
 
 
+#: Matching styles of the training pairs: (name, Lowe ratio or None, mutual only).
+STYLES = {"nn": (None, False), "ratio": (0.8, False), "mutual": (None, True)}
+
+
+def export_pairs(scenes, out: str | Path, *, styles=tuple(STYLES), n_features: int = 2000,
+                 cache_directory=None) -> dict[str, int]:
+    """The covisible pairs of built scenes, matched in each style, as an OANet-layout HDF5
+    file for ``weights_tools.train --h5`` (labels: ``ys`` under the SfM pose).
+
+    Args:
+        scenes: built scene folders (``build_scene``). styles: keys of ``STYLES``.
+    Returns:
+        Pairs written per ``"scene/style"``.
+    """
+    from bclfilter.bench.hdf5 import PairRecord, write_pairs
+    from bclfilter.bench.images import COVISIBLE, load_images_suite
+
+    unknown = [s for s in styles if s not in STYLES]
+    if unknown:
+        raise ValueError(f"unknown matching style(s) {unknown}; expected some of {list(STYLES)}")
+    records, counts = [], {}
+    for scene in scenes:
+        for style in styles:
+            ratio, mutual = STYLES[style]
+            suite = load_images_suite(str(scene), gaps=COVISIBLE, ratio=ratio, mutual=mutual,
+                                      n_features=n_features, cache_directory=cache_directory)
+            for q in suite:
+                records.append(PairRecord(
+                    xs=q.xs, ys=q.ys, R=q.R, t=q.t, ratios=q.ratios, mutuals=q.mutuals,
+                    cx1=q.K1[0, 2], cy1=q.K1[1, 2], cx2=q.K2[0, 2], cy2=q.K2[1, 2],
+                    f1=[q.K1[0, 0], q.K1[1, 1]], f2=[q.K2[0, 0], q.K2[1, 1]]))
+            counts[f"{Path(scene).name}/{style}"] = len(suite)
+    write_pairs(out, records)
+    return counts
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m weights_tools.real_data",
                                  description=__doc__.split("\n\n")[0])
@@ -351,11 +390,18 @@ def main(argv: list[str] | None = None) -> int:
     bu.add_argument("--max-pairs", type=int, default=PairConfig.max_pairs)
     bu.add_argument("--reuse-model", action="store_true",
                     help="keep sfm/undistorted; only filter and choose the pairs again")
+    xp = sub.add_parser("export", help="built scenes' pairs, matched, as OANet HDF5 for training")
+    xp.add_argument("scenes", nargs="+", type=Path)
+    xp.add_argument("--out", required=True, type=Path)
+    xp.add_argument("--styles", default=",".join(STYLES), help="comma list of nn,ratio,mutual")
     args = ap.parse_args(argv)
     if args.cmd == "extract":
         src = load_sources()[args.source]
         meta = extract_images(args.git_dir, src, args.out / src.id, max_side=args.max_side)
         print(f"{src.id}: {len(meta['images'])} images -> {args.out / src.id / 'raw'}")
+    elif args.cmd == "export":
+        counts = export_pairs(args.scenes, args.out, styles=args.styles.split(","))
+        print(f"{sum(counts.values())} pairs -> {args.out}: {counts}")
     else:
         s = build_scene(args.scene, num_threads=args.threads, reuse_model=args.reuse_model,
                         pairs=PairConfig(max_pairs=args.max_pairs))

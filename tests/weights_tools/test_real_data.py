@@ -122,3 +122,32 @@ def test_pinhole_cameras_move_the_principal_point_to_opencvs_convention():
     assert cams["a.jpg"]["t"] == [1.0, 2.0, 3.0] and cams["a.jpg"]["width"] == 640
     with pytest.raises(ValueError, match="PINHOLE"):
         rd.pinhole_cameras(_Rec({1: _Image("a.jpg", R, np.zeros(3))}, model="SIMPLE_RADIAL"))
+
+
+def test_export_writes_every_style_with_the_suites_labels(tmp_path):
+    from bclfilter.bench.hdf5 import read_pairs
+    from bclfilter.bench.images import strecha_mini_dir
+
+    src = strecha_mini_dir() / "fountain-P11"
+    scene = tmp_path / "s"
+    scene.mkdir()
+    cams = json.loads((src / "cameras.json").read_text())["cameras"]
+    keep = {k: v for k, v in cams.items() if k in ("0000.jpg", "0001.jpg", "0002.jpg")}
+    for name in keep:
+        (scene / name).write_bytes((src / name).read_bytes())
+    (scene / "cameras.json").write_text(json.dumps({"cameras": keep}))
+    (scene / "pairs.json").write_text(json.dumps(
+        {"pairs": [{"images": ["0000.jpg", "0001.jpg"]}, {"images": ["0001.jpg", "0002.jpg"]}]}))
+    out = tmp_path / "train.hdf5"
+    counts = rd.export_pairs([scene], out, styles=("nn", "ratio"), n_features=500,
+                             cache_directory=tmp_path / "cache")
+    assert counts == {"s/nn": 2, "s/ratio": 2}
+    recs = read_pairs(out)
+    assert len(recs) == 4
+    nn, ratio = recs[0], recs[2]
+    assert ratio.num_points < nn.num_points                    # the ratio test removes matches
+    assert np.all(ratio.ratios <= 0.8) and nn.ratios.max() > 0.8
+    assert np.allclose(nn.f1, [keep["0000.jpg"]["K"][0][0], keep["0000.jpg"]["K"][1][1]])
+    assert 0.05 < np.mean(nn.ys < 1e-4) < 0.95                  # labels under the true pose
+    with pytest.raises(ValueError, match="style"):
+        rd.export_pairs([scene], out, styles=("lightglue",))
