@@ -99,6 +99,43 @@ def h5_source(path: str, n: int, batch: int) -> Callable:
     return draw
 
 
+def real_mix_source(base: Callable, path: str, share: float, batch: int) -> Callable:
+    """``(rng, n=None) -> batch dict``: ``base``'s batch with a ``Binomial(batch, share)``
+    draw of its pairs replaced by real pairs of an OANet-layout file (``real_data export``),
+    at the batch's N. A real pair with at least N matches is preferred; one with fewer gives
+    its matches with replacement (as ``h5_source``)."""
+    from bclfilter.bench.hdf5 import OANetDataset
+
+    if not 0.0 <= share <= 1.0:
+        raise ValueError(f"--real-share must be in [0, 1], got {share}")
+    data = OANetDataset(path)
+    sizes = np.array([data[i].xs.shape[0] for i in range(len(data))])
+
+    def draw(rng: np.random.Generator, n: int | None = None) -> dict:
+        b = base(rng, n)
+        n_pts = b["xs"].shape[1]
+        k = int(rng.binomial(batch, share))
+        if k == 0:
+            return b
+        b = {**b, **{key: np.array(b[key]) for key in ("xs", "ys", "E", "R", "t") if key in b}}
+        if "sources" in b:
+            b["sources"] = list(b["sources"])
+        big = np.flatnonzero(sizes >= n_pts)
+        for j in range(k):
+            rec = data[int(rng.choice(big) if len(big) else rng.integers(len(data)))]
+            m = rec.xs.shape[0]
+            sel = rng.choice(m, n_pts, replace=m < n_pts)
+            t = rec.t.astype(np.float64) / np.linalg.norm(rec.t)
+            b["xs"][j], b["ys"][j] = rec.xs[sel], rec.ys[sel]
+            b["E"][j] = essential_from_pose(rec.R.astype(np.float64), t)
+            if "R" in b:
+                b["R"][j], b["t"][j] = rec.R, t
+            if "sources" in b:
+                b["sources"][j] = "real"
+        return b
+    return draw
+
+
 def to_tensors(batch: dict, device: torch.device) -> tuple[torch.Tensor, ...]:
     """xs (B, N, 4), ys (B, N), virtual (B, 400, 4) on ``device``."""
     virt = np.stack([virtual_correspondences(e.astype(np.float64)) for e in batch["E"]])
@@ -295,6 +332,10 @@ def build_parser() -> argparse.ArgumentParser:
                         f"{BCLNetLoss.essential_weight})")
     p.add_argument("--scene", choices=["outdoor", "indoor"], default="outdoor")
     p.add_argument("--h5", help="train on this OANet-layout HDF5 file instead of generated data")
+    p.add_argument("--real-h5", help="with --data v2: real pairs (weights_tools.real_data "
+                                      "export) replacing --real-share of each batch's pairs")
+    p.add_argument("--real-share", type=float, default=0.25,
+                   help="with --real-h5: expected share of real pairs per batch (default 0.25)")
     p.add_argument("--data", choices=["v1", "v2"], default="v1",
                    help="generated data: v1 (one geometric preset, fixed --n) or v2 "
                         "(weights_tools.data.mix: scenarios, N per batch, rendered pool)")
@@ -513,6 +554,8 @@ def train(args: argparse.Namespace, group: ProcessGroup | None = None) -> dict:
         if args.compile is None:  # N changes every batch: a compiled step would keep recompiling
             args.compile = False
         draw = v2_source(local_batch, mix, pool)
+        if args.real_h5:
+            draw = real_mix_source(draw, args.real_h5, args.real_share, local_batch)
     else:
         draw = synthetic_source(args.n, local_batch, args.scene)
     args._pool_size = pool.size if pool is not None else 0

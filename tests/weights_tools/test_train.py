@@ -399,3 +399,32 @@ def test_init_step_continues_the_plan_from_given_weights(tmp_path):
     with pytest.raises(ValueError, match="--init-step 3 needs --init"):
         train(build_parser().parse_args(SMALL + ["--out", str(tmp_path / "c"), "--iters", "5",
                                                  "--init-step", "3"]))
+
+
+def test_real_mix_replaces_the_share_of_pairs_with_real_ones_at_the_batchs_n(tmp_path):
+    from bclfilter.bench.hdf5 import PairRecord, write_pairs
+    from weights_tools.train import real_mix_source
+
+    rng0 = np.random.default_rng(0)
+    recs = [PairRecord(xs=rng0.normal(size=(m, 4)), ys=np.full(m, 7.0), R=np.eye(3),
+                       t=[0.0, 0.0, 2.0]) for m in (50, 300)]
+    path = tmp_path / "real.hdf5"
+    write_pairs(path, recs)
+
+    def base(rng, n=None):
+        n = n or 200
+        return {"xs": np.zeros((4, n, 4), np.float32), "ys": np.zeros((4, n), np.float32),
+                "E": np.zeros((4, 3, 3), np.float32), "sources": ["geo"] * 4}
+
+    everything = real_mix_source(base, str(path), 1.0, 4)(np.random.default_rng(1))
+    assert everything["sources"] == ["real"] * 4 and np.all(everything["ys"] == 7.0)
+    # at N = 200 only the 300-match pair is big enough: no duplicated matches
+    assert all(len(np.unique(x, axis=0)) == 200 for x in everything["xs"])
+    assert np.allclose(everything["E"][0], [[0, -1, 0], [1, 0, 0], [0, 0, 0]])  # [t]x, unit t
+    none = real_mix_source(base, str(path), 0.0, 4)(np.random.default_rng(1))
+    assert none["sources"] == ["geo"] * 4 and not np.any(none["ys"])
+    shares = [real_mix_source(base, str(path), 0.25, 4)(np.random.default_rng(s))["sources"]
+              .count("real") for s in range(200)]
+    assert 0.18 < np.mean(shares) / 4 < 0.32
+    with pytest.raises(ValueError, match="real-share"):
+        real_mix_source(base, str(path), 1.5, 4)
