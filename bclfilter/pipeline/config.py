@@ -55,6 +55,10 @@ class PipelineConfig:
     #: loss at ``refit_scale * threshold``.
     refit_rounds: int = 2
     refit_scale: float = 0.25
+    #: torch threads of the network's forward on CPU (``bclfilter.threads``): ``"auto"``
+    #: (the caller's ``torch.get_num_threads()``, capped by the cores other processes leave
+    #: free when it starts), an integer >= 1, or ``None`` (torch's count as it is).
+    threads: int | str | None = "auto"
 
     def __post_init__(self):
         counts = ("min_inliers", "min_candidates", "top_min", "small_n", "poselib_max_iters",
@@ -68,6 +72,11 @@ class PipelineConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not v >= 0:
                 raise ValueError(f"PipelineConfig.{name} must be a number >= 0, got {v!r}")
+        t = self.threads
+        if not (t is None or t == "auto" or (isinstance(t, int) and not isinstance(t, bool)
+                                             and t >= 1)):
+            raise ValueError(f"PipelineConfig.threads must be 'auto', an integer >= 1 or None, "
+                             f"got {t!r}")
         divisors = tuple(self.narrow_divisors)
         if any(isinstance(d, bool) or not isinstance(d, int) or d < 2 for d in divisors):
             raise ValueError("PipelineConfig.narrow_divisors must be integers >= 2, got "

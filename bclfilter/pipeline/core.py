@@ -54,6 +54,7 @@ from bclfilter.pipeline.refine import (
     select_candidates,
 )
 from bclfilter.robust import EssentialBackend, get_backend
+from bclfilter.threads import network_threads
 
 __all__ = ["PipelineResult", "estimate_normalized", "estimate_normalized_batch", "fallback",
            "finish"]
@@ -82,7 +83,9 @@ class PipelineResult:
         backend: what produced ``E``: ``"BCLNET"``, ``"BCLNET+<backend>"``, or the fallback's
             backend name.
         fallback: why the fallback ran, or ``None``.
-        timings: milliseconds per stage: ``network``, ``refine``, ``verify``, ``total``.
+        timings: milliseconds per stage: ``network``, ``refine``, ``verify``, ``total``;
+            ``refine`` splits into ``guided`` (the estimator on the candidates), ``refit``
+            and ``compete`` (the never-worse check) where they ran.
         R, t: ``(3, 3)`` and unit ``(3,)`` relative pose (``X2 = R X1 + t``) of ``E`` when an
             estimator produced it (``None`` on the network-only path or without ``E``).
         selection: the never-worse check when it ran: ``{"reason", "kept": "guided" |
@@ -220,10 +223,13 @@ def finish(x1n, x2n, threshold, e_hat, scores, kept, network_ms, refine, focal, 
                  else np.argsort(-probabilities[cand], kind="stable"))
         est = backend.estimate(x1n[cand], x2n[cand], threshold, prob=prob, max_iters=max_iters,
                                order=order)
+        timings["guided"] = _ms(t0)
         model = as_model(est)
         failure = None if est.ok else f"{backend.name} failed: {est.error}"
         if est.ok:
+            t1 = time.perf_counter()
             model = refit(model, x1n, x2n, threshold, config)
+            timings["refit"] = _ms(t1)
             # not after a prefilter by an independent prior: the ranking was not used
             why = None if mode == "prior" else ordering_uninformative(
                 probabilities, verify(model.E, x1n, x2n, threshold), config)
@@ -231,6 +237,7 @@ def finish(x1n, x2n, threshold, e_hat, scores, kept, network_ms, refine, focal, 
                 model, cand, selection = _plain_competes(
                     backend, model, cand, why, mode, x1n, x2n, threshold, probabilities, prob,
                     max_iters, config)
+                timings["compete"] = selection["ms"]
     timings["refine"] = _ms(t0)
     t0 = time.perf_counter()
     E = model.E
@@ -344,7 +351,8 @@ def estimate_normalized_batch(model: BCLNet | None, pairs: Sequence[tuple[np.nda
             chunk = idx[start:start + batch_size]
             x = torch.from_numpy(np.stack([np.concatenate(pairs[i], axis=1) for i in chunk]))
             t0 = time.perf_counter()
-            with torch.inference_mode():
+            with torch.inference_mode(), network_threads(
+                    config.threads if dev.type == "cpu" else None):
                 out = model(x.to(device=dev, dtype=dtype))
             e_hat = out.E_hat.double().cpu().numpy()
             # network only: the verification of its E; an estimator: the ranking it is

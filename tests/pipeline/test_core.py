@@ -31,7 +31,11 @@ def test_result_fields_and_mask_agrees_with_E(random_model, refine):
     assert r.kept.shape == (n // 4,) and r.kept.min() >= 0 and r.kept.max() < n
     # the final mask is the Sampson test of the returned E over all points, on every path
     np.testing.assert_array_equal(r.inliers, verify(r.E, x1, x2, th))
-    assert set(r.timings) == {"network", "refine", "verify", "total"}
+    assert {"network", "refine", "verify", "total"} <= set(r.timings)
+    assert set(r.timings) <= {"network", "refine", "verify", "total", "guided", "refit",
+                              "compete"}
+    parts = sum(r.timings.get(k, 0.0) for k in ("guided", "refit", "compete"))
+    assert parts <= r.timings["refine"] + 1e-6
     if r.fallback is None:
         assert r.backend == ("BCLNET" if refine is None else f"BCLNET+{refine}")
 
