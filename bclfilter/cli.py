@@ -1,7 +1,8 @@
 """The ``bclfilter`` command line.
 
     bclfilter demo                 BCLNet (+ refinement) vs cv2 USAC_MAGSAC on the bundled leuven
-                                   pair (SIFT, nearest-neighbour matches); writes demo.png
+                                   pair (SIFT, nearest-neighbour matches; --features,
+                                   --matcher); writes demo.png
     bclfilter match IMG1 IMG2      filter the matches of two images; JSON to stdout or --json
     bclfilter bench ...            the benchmark (bclfilter.bench.runner)
     bclfilter bench --speed ...    the speed benchmark (benchmarks/speed.py, source checkout)
@@ -27,6 +28,9 @@ import numpy as np
 
 ASSETS = Path(__file__).parent / "assets" / "leuven"
 _REFINE_CHOICES = ("magsac", "prosac", "ransac", "lmeds", "poselib", "none")
+_FEATURE_NAMES = {"sift": "SIFT", "orb": "ORB", "disk": "DISK", "aliked": "ALIKED"}
+_MATCHER_NAMES = {"nn": "nearest-neighbour", "ratio": "ratio-test",
+                  "mutual": "mutual nearest-neighbour", "lightglue": "LightGlue"}
 
 
 def _say(*parts) -> None:
@@ -76,24 +80,29 @@ def _label(base: str, refine) -> str:
     return base if base.startswith("bclfilter[") else f"{base}+{refine}" if refine else base
 
 
-def _sift_matches(img1, img2, features: str, n_features: int):
-    """Keypoints ``(K_i, 2)`` and nearest-neighbour matches ``(M, 2)`` (the paper's protocol:
-    every keypoint of image 1 with its nearest neighbour in image 2, no ratio test)."""
-    import cv2
+def _feature_matches(img1, img2, features: str, matcher: str, n_features: int):
+    """Keypoints ``(K_i, 2)``, matches ``(M, 2)`` and the matcher's scores ``(M,)``
+    (:func:`bclfilter.features.match_images`). The default, SIFT + ``nn``, is the paper's
+    protocol: every keypoint of image 1 with its nearest neighbour in image 2, no ratio test."""
+    from bclfilter.features import match_images
 
-    g1 = cv2.cvtColor(img1, cv2.COLOR_BGR2GRAY) if img1.ndim == 3 else img1
-    g2 = cv2.cvtColor(img2, cv2.COLOR_BGR2GRAY) if img2.ndim == 3 else img2
-    if features == "sift":
-        det, norm = cv2.SIFT_create(nfeatures=n_features, contrastThreshold=1e-5), cv2.NORM_L2
-    elif features == "orb":
-        det, norm = cv2.ORB_create(nfeatures=n_features), cv2.NORM_HAMMING
-    else:  # argparse restricts the choices
-        raise ValueError(f"unknown features {features!r}")
-    k1, d1 = det.detectAndCompute(g1, None)
-    k2, d2 = det.detectAndCompute(g2, None)
-    if d1 is None or d2 is None or len(k1) == 0 or len(k2) == 0:
-        return (np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 2), np.int64))
-    return _np_matches(np.array([k.pt for k in k1]), np.array([k.pt for k in k2]), d1, d2, norm)
+    f1, f2, m = match_images(img1, img2, features, matcher, n_features)
+    return f1.keypoints, f2.keypoints, m.pairs, m.scores
+
+
+def _check_matching(features: str, matcher: str) -> None:
+    """A bad --features / --matcher pair, or a missing 'learned' extra, before any work."""
+    from bclfilter.features.extract import LEARNED_EXTRACTORS, require_learned
+    from bclfilter.features.match import check_combination
+
+    try:
+        check_combination(features, matcher)
+    except ValueError as exc:
+        raise SystemExit(f"bclfilter: --features {features} --matcher {matcher}: {exc}") from None
+    if features in LEARNED_EXTRACTORS:
+        require_learned(features)
+    if matcher == "lightglue":
+        require_learned("lightglue", features)
 
 
 def _np_matches(kp1, kp2, d1, d2, norm=None):
@@ -154,11 +163,13 @@ def _demo(args: argparse.Namespace) -> int:
     img1 = _read_image(ASSETS / "leuvenA.jpg")
     img2 = _read_image(ASSETS / "leuvenB.jpg")
     K = np.loadtxt(ASSETS / "K.txt").reshape(3, 3)
-    kp1, kp2, idx = _sift_matches(img1, img2, "sift", args.n_features)
+    kp1, kp2, idx, _scores = _feature_matches(img1, img2, args.features, args.matcher,
+                                              args.n_features)
     p1, p2 = kp1[idx[:, 0]], kp2[idx[:, 1]]
-    print(f"leuven pair (OpenCV sample data), {img1.shape[1]}x{img1.shape[0]} px; SIFT "
-          f"{len(kp1)} / {len(kp2)} keypoints, {len(idx)} nearest-neighbour matches; "
-          f"threshold {args.threshold} px, {args.max_iters} robust iterations")
+    name = _FEATURE_NAMES[args.features]
+    print(f"leuven pair (OpenCV sample data), {img1.shape[1]}x{img1.shape[0]} px; {name} "
+          f"{len(kp1)} / {len(kp2)} keypoints, {len(idx)} {_MATCHER_NAMES[args.matcher]} "
+          f"matches; threshold {args.threshold} px, {args.max_iters} robust iterations")
 
     filt, base = _make_filter(args)
     label = _label(base, None if args.refine == "none" else args.refine)
@@ -207,7 +218,7 @@ def _demo(args: argparse.Namespace) -> int:
 
         try:
             draw_comparison(img1, img2, p1, p2, {label: m_b, "cv2 USAC_MAGSAC": m_c},
-                            out=args.out, suptitle=f"leuven, {len(p1)} SIFT matches, "
+                            out=args.out, suptitle=f"leuven, {len(p1)} {name} matches, "
                                                    f"threshold {args.threshold} px")
         except ImportError as exc:  # matplotlib is the optional 'viz' extra
             print(f"picture: not written ({exc})")
@@ -343,6 +354,8 @@ def _check_args(args: argparse.Namespace) -> None:
 
     if getattr(args, "K2", None) and not args.K:
         raise SystemExit("bclfilter: --K2 needs --K (the first camera) too")
+    if not getattr(args, "npz", None):
+        _check_matching(args.features or "sift", args.matcher or "nn")
     if getattr(args, "pp", None) and getattr(args, "focal", None) is None and not args.K:
         raise SystemExit("bclfilter: --pp needs --focal")
     positive("--threshold", args.threshold)
@@ -398,15 +411,19 @@ def _match(args: argparse.Namespace) -> int:
     d1, d2 = _distortion(args, args.dist_file1, args.dist_file2)
     filt, base = _make_filter(args)  # a bad --weights file fails before the matching
     if args.npz:
-        if args.features is not None:
-            _say(f"bclfilter: --features {args.features} is ignored: the keypoints and matches "
-                 f"come from --npz {args.npz}")
+        for flag in ("features", "matcher"):
+            if getattr(args, flag) is not None:
+                _say(f"bclfilter: --{flag} {getattr(args, flag)} is ignored: the keypoints and "
+                     f"matches come from --npz {args.npz}")
         kp1, kp2, idx = _npz_matches(args.npz)
         features = f"npz:{args.npz}"
     else:
-        args.features = args.features or "sift"
-        kp1, kp2, idx = _sift_matches(img1, img2, args.features, args.n_features)
-        features = f"{args.features} ({args.n_features})"
+        args.features, args.matcher = args.features or "sift", args.matcher or "nn"
+        # the scores (M,) are the matcher's confidence; nothing takes them yet
+        kp1, kp2, idx, _scores = _feature_matches(img1, img2, args.features, args.matcher,
+                                                  args.n_features)
+        features = f"{args.features} ({args.n_features})" + (
+            "" if args.matcher == "nn" else f" + {args.matcher}")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", BCLFilterWarning)
         kept, info = filt.filter_matches(kp1, kp2, idx, K1, K2, threshold=args.threshold,
@@ -513,6 +530,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     demo = sub.add_parser("demo", help="BCLNet vs USAC_MAGSAC on the bundled leuven pair")
     _network_flags(demo)
+    demo.add_argument("--features", choices=tuple(_FEATURE_NAMES), default="sift",
+                      help="keypoints (disk and aliked need the 'learned' extra)")
+    demo.add_argument("--matcher", choices=tuple(_MATCHER_NAMES), default="nn",
+                      help="nn (default, the paper's protocol), ratio (Lowe 0.8), mutual, or "
+                           "lightglue (disk / aliked features)")
     demo.add_argument("--out", default="demo.png", help="picture to write ('' for none)")
     demo.set_defaults(func=_demo)
 
@@ -534,8 +556,12 @@ def build_parser() -> argparse.ArgumentParser:
     match.add_argument("--dist2", type=float, nargs="+", metavar="D",
                        help="distortion coefficients of image 2 (default: those of --K2's "
                             "file with --K2, else those of image 1)")
-    match.add_argument("--features", choices=("sift", "orb"), default=None,
-                       help="detector when there is no --npz (default sift)")
+    match.add_argument("--features", choices=tuple(_FEATURE_NAMES), default=None,
+                       help="detector when there is no --npz (default sift; disk and aliked "
+                            "need the 'learned' extra: pip install \"bclfilter[learned]\")")
+    match.add_argument("--matcher", choices=tuple(_MATCHER_NAMES), default=None,
+                       help="when there is no --npz: nn (default, the paper's protocol), "
+                            "ratio (Lowe 0.8), mutual, or lightglue (disk / aliked)")
     match.add_argument("--npz", help="npz with keypoints1, keypoints2 and matches or "
                                      "descriptors1/descriptors2, or LightGlue/hloc's "
                                      "keypoints0, keypoints1 and matches0 or matches "

@@ -335,3 +335,17 @@ def adversarial_net(pair: GeneratedPair, outlier_score: float = 0.45):
     """Ranks every outlier above every inlier (the guided model sees outliers only, as long as
     the verification accepts none: ``outlier_score`` < 0.5)."""
     return score_net(lambda x: np.where(pair.is_inlier, 0.1, outlier_score))
+
+
+def skip_without_learned(extractor: str = "disk", lightglue: bool = False) -> None:
+    """Skip the calling test unless the 'learned' extra can build ``extractor`` (and LightGlue
+    for it) here."""
+    import pytest
+
+    from bclfilter.features.extract import learned_available
+
+    if not learned_available(extractor) or (lightglue and
+                                            not learned_available("lightglue", extractor)):
+        pytest.skip(f'{extractor}{" + LightGlue" if lightglue else ""} needs the learned extra '
+                    f'(pip install "bclfilter[learned]") with a torchvision for this torch '
+                    f'for ALIKED')

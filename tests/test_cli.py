@@ -12,6 +12,7 @@ import torch
 
 import bclfilter
 from bclfilter import cli, weights
+from tests.helpers import skip_without_learned
 
 LEUVEN = cli.ASSETS
 A, B = str(LEUVEN / "leuvenA.jpg"), str(LEUVEN / "leuvenB.jpg")
@@ -88,6 +89,43 @@ def test_match_image_size_approximation_is_announced(capsys):
     cap = capsys.readouterr()
     assert rc == 0 and "APPROXIMATE intrinsics" in cap.err
     assert json.loads(cap.out)["intrinsics"]["source"] == "image-size approximation"
+
+
+def test_match_mutual_sift_is_a_subset_and_recorded(capsys):
+    base = ["match", A, B, "--K", str(LEUVEN / "K.txt"), "--n-features", "500",
+            "--max-iters", "500", "--threads", "1"]
+    assert cli.main(base) == 0
+    nn = json.loads(capsys.readouterr().out)
+    assert cli.main([*base, "--matcher", "mutual"]) == 0
+    mutual = json.loads(capsys.readouterr().out)
+    assert nn["features"] == "sift (500)" and mutual["features"] == "sift (500) + mutual"
+    assert 5 < mutual["num_matches"] < nn["num_matches"] == nn["num_keypoints"][0]
+    assert mutual["num_keypoints"] == nn["num_keypoints"]
+
+
+def test_match_lightglue_with_sift_is_a_user_error(capsys, monkeypatch):
+    monkeypatch.setattr(cli, "_feature_matches", lambda *a: pytest.fail("matched before checks"))
+    assert cli.main(["match", A, B, "--matcher", "lightglue"]) == 2
+    err = capsys.readouterr().err
+    assert "disk+lightglue" in err and "'sift'" in err
+
+
+def test_feature_and_matcher_choices_are_the_library_s():
+    from bclfilter.features import EXTRACTORS, MATCHERS
+
+    assert tuple(cli._FEATURE_NAMES) == EXTRACTORS and tuple(cli._MATCHER_NAMES) == MATCHERS
+
+
+@pytest.mark.slow
+def test_match_disk_lightglue_on_leuven(capsys):
+    """DISK + LightGlue on the leuven pair (about 14 s on one busy core)."""
+    skip_without_learned("disk", lightglue=True)
+    assert cli.main(["match", A, B, "--features", "disk", "--matcher", "lightglue", "--K",
+                     str(LEUVEN / "K.txt"), "--max-iters", "1000", "--threads", "1"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["features"] == "disk (2000) + lightglue"
+    assert max(res["num_keypoints"]) <= 2000 and 100 < res["num_matches"] < 2000
+    assert res["num_inliers"] > 50 and np.asarray(res["R"]).shape == (3, 3)
 
 
 @pytest.mark.parametrize("extra,msg", [(["--K2", "x.txt"], "--K2 needs --K"),
@@ -210,7 +248,8 @@ def test_user_errors_are_one_line_and_exit_status_2(tmp_path, capsys, monkeypatc
     assert sorted(cases) == sorted(BAD_ARGUMENTS)
     extra = cases[name]
     if "npz" not in name:
-        monkeypatch.setattr(cli, "_sift_matches", lambda *a: pytest.fail("matched before checks"))
+        monkeypatch.setattr(cli, "_feature_matches",
+                            lambda *a: pytest.fail("matched before checks"))
     rc = cli.main(["match", A, B, *extra] if "max-iters" in name else
                   ["match", A, B, "--n-features", "200", "--max-iters", "200", *extra])
     err = capsys.readouterr().err.strip().splitlines()

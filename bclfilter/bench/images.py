@@ -24,6 +24,10 @@ distance in PIXELS under ``F = K2^-T E K1^-1`` (:meth:`ImagePair.gt_inliers_px`)
 
 Features are cached per image under ``<cache_dir>/image-features/`` in a file named by a hash
 of the image file's bytes, the SIFT parameters and the OpenCV version.
+
+``features="orb" | "disk" | "aliked"`` and ``matcher="lightglue"`` (DISK / ALIKED, the
+``learned`` extra) take the keypoints and matches from :mod:`bclfilter.features` instead
+(cached in the same folder, per image and extractor); the SIFT path above stays as it is.
 """
 
 from __future__ import annotations
@@ -249,12 +253,14 @@ def find_scenes(directory: str | os.PathLike) -> list[Scene]:
 
 @dataclass(eq=False)
 class ImageFeatures:
-    """SIFT features of one image of ``height`` x ``width`` pixels.
+    """SIFT (or other, ``features=``) features of one image of ``height`` x ``width`` pixels.
 
     Attributes:
         keypoints: ``(K, 5)`` float32 ``[x, y, size, angle, response]`` (OpenCV keypoint
-            fields: pixel centre convention, ``size`` diameter in px, ``angle`` in degrees).
-        descriptors: ``(K, 128)`` float32.
+            fields: pixel centre convention, ``size`` diameter in px, ``angle`` in degrees;
+            ``size`` and ``angle`` NaN for features from :mod:`bclfilter.features`, which
+            keeps no frames, ``response`` their detector score).
+        descriptors: ``(K, 128)`` float32 (ORB: ``(K, 32)`` uint8).
     """
 
     name: str
@@ -387,6 +393,71 @@ def match_features(f1: ImageFeatures, f2: ImageFeatures, ratio: float | None = N
             "second_distances": d2[keep], "ratios": ratios[keep], "mutual": mut[keep]}
 
 
+def _package_features(path: Path, features: str, n_features: int,
+                      cache_directory: Path | None):
+    """``(ImageFeatures, bclfilter.features.Features)`` of one image (no frames: size and
+    angle NaN, ``response`` the detector score)."""
+    from bclfilter.features import extract_features as extract
+
+    f = extract(path, features, n_features, cache_directory)
+    kp = np.full((len(f), 5), np.nan, np.float32)
+    kp[:, :2] = f.keypoints
+    kp[:, 4] = 0.0 if f.scores is None else f.scores
+    return ImageFeatures(path.name, kp, f.descriptors, *f.image_size), f
+
+
+def _package_matches(f1, f2, matcher: str | None, ratio: float | None, mutual: bool) -> dict:
+    """:func:`match_features`' dict from :mod:`bclfilter.features` (``f1``, ``f2`` its
+    ``Features``). LightGlue: ``ratios = 1 - score``, every match mutual, ``distances`` the
+    descriptor L2 distance and ``second_distances = distances / ratios`` (so that their ratio
+    is ``1 - score``, ``inf`` at score 1)."""
+    from bclfilter.features.match import match_features as match
+    from bclfilter.features.match import nearest_neighbours
+
+    if len(f1) == 0 or len(f2) == 0:
+        z = np.zeros(0, np.float32)
+        return {"idx1": np.zeros(0, np.int64), "idx2": np.zeros(0, np.int64), "distances": z,
+                "second_distances": z, "ratios": z, "mutual": np.zeros(0, bool)}
+    if matcher == "lightglue":
+        m = match(f1, f2, "lightglue")
+        i1, i2 = m.pairs[:, 0], m.pairs[:, 1]
+        d1 = np.linalg.norm(np.asarray(f1.descriptors[i1], np.float32)
+                            - np.asarray(f2.descriptors[i2], np.float32), axis=1)
+        ratios = np.clip(1.0 - m.scores, 0.0, 1.0).astype(np.float32)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            d2 = np.where(ratios > 0, d1 / ratios, np.inf)
+        return {"idx1": i1, "idx2": i2, "distances": d1.astype(np.float32),
+                "second_distances": d2.astype(np.float32), "ratios": ratios,
+                "mutual": np.ones(len(i1), bool)}
+    nn = nearest_neighbours(f1.descriptors, f2.descriptors)
+    keep = np.ones(len(nn["pairs"]), bool)
+    if ratio is not None:
+        keep &= nn["distances"] < float(ratio) * nn["second_distances"]
+    if mutual:
+        keep &= nn["mutual"]
+    return {"idx1": nn["pairs"][keep, 0], "idx2": nn["pairs"][keep, 1],
+            "distances": nn["distances"][keep], "second_distances": nn["second_distances"][keep],
+            "ratios": nn["ratios"][keep], "mutual": nn["mutual"][keep]}
+
+
+def _resolve_matching(features: str, matcher: str | None, ratio, mutual: bool):
+    """``(ratio, mutual)`` that ``matcher`` stands for; None: the flags as given."""
+    from bclfilter.features.extract import EXTRACTORS, check_choice
+    from bclfilter.features.match import MATCHERS, check_combination
+
+    check_choice("features", features, EXTRACTORS)
+    if matcher is None:
+        return ratio, mutual
+    check_choice("matcher", matcher, MATCHERS)
+    check_combination(features, matcher)
+    if mutual and matcher != "mutual" or ratio is not None and matcher != "ratio":
+        raise ValueError(f"matcher {matcher!r} conflicts with ratio={ratio!r} / "
+                         f"mutual={mutual!r}; give either the matcher or the ratio / mutual "
+                         f"options")
+    return {"nn": (None, False), "ratio": (ratio if ratio is not None else 0.8, False),
+            "mutual": (None, True), "lightglue": (None, False)}[matcher]
+
+
 # ----------------------------------------------------------------------------- pairs
 
 
@@ -397,7 +468,7 @@ class ImagePair(SuitePair):
 
     Attributes (besides those of ``SuitePair``):
         scene: scene name; image1, image2: file names; gap: index difference.
-        features1, features2: all SIFT features of each image (:class:`ImageFeatures`).
+        features1, features2: all features of each image (:class:`ImageFeatures`).
         idx1, idx2: ``(N,)`` int64 keypoint index of each match in image 1 / 2.
         distances, second_distances: ``(N,)`` float32 descriptor distance to the nearest and
             the second-nearest neighbour in image 2.
@@ -484,8 +555,9 @@ def _ground_truth(x: np.ndarray, pts1, pts2, R, t, K1, K2) -> tuple[np.ndarray, 
 
 def make_pair(index: int, scene: Scene, name1: str, name2: str, f1: ImageFeatures,
               f2: ImageFeatures, gap: int, ratio: float | None = None,
-              mutual: bool = False) -> ImagePair:
-    """Match two images of ``scene`` and label the matches under the true pose."""
+              mutual: bool = False, matches: dict | None = None) -> ImagePair:
+    """Match two images of ``scene`` (or take ``matches``, a :func:`match_features` dict) and
+    label the matches under the true pose."""
     c1, c2 = scene.cameras[name1], scene.cameras[name2]
     for f, c, n in ((f1, c1, name1), (f2, c2, name2)):
         if (f.width, f.height) != (c.width, c.height):
@@ -497,7 +569,7 @@ def make_pair(index: int, scene: Scene, name1: str, name2: str, f1: ImageFeature
         raise ValueError(f"scene {scene.name}: images {name1} and {name2} have the same camera "
                          "centre; the translation direction is undefined")
     t = t / norm
-    m = match_features(f1, f2, ratio=ratio, mutual=mutual)
+    m = match_features(f1, f2, ratio=ratio, mutual=mutual) if matches is None else matches
     pts1 = f1.keypoints[m["idx1"], :2].astype(np.float64)
     pts2 = f2.keypoints[m["idx2"], :2].astype(np.float64)
     x = np.c_[normalize_keypoints(pts1, c1.K),
@@ -583,7 +655,8 @@ def load_images_suite(spec: str, *, gaps=None, ratio: float | None = None, mutua
                       contrast_threshold: float = DEFAULT_CONTRAST_THRESHOLD,
                       limit: int | None = None, cache: bool = True,
                       cache_directory: str | os.PathLike | None = None,
-                      progress: bool = False) -> Suite:
+                      progress: bool = False, features: str = "sift",
+                      matcher: str | None = None) -> Suite:
     """The ``images:SPEC`` suite: all pairs ``gap`` apart of the scenes under ``SPEC``.
 
     Args:
@@ -593,10 +666,15 @@ def load_images_suite(spec: str, *, gaps=None, ratio: float | None = None, mutua
             scene's ``pairs.json`` lists (:func:`covisible_pairs`).
         ratio: Lowe ratio test on the nearest-neighbour matches (None: plain NN).
         mutual: keep only mutual nearest neighbours.
-        n_features, contrast_threshold: SIFT settings.
+        n_features, contrast_threshold: SIFT settings (``n_features`` for the others too).
         limit: the first ``limit`` pairs (order: scene, gap, first image).
         cache, cache_directory: the per-image feature cache.
         progress: a tqdm bar over the images.
+        features: ``"sift"`` (the code above), or ``"orb"``, ``"disk"``, ``"aliked"`` through
+            :mod:`bclfilter.features` (DISK / ALIKED: the ``learned`` extra).
+        matcher: None (nearest neighbour, then ``ratio`` / ``mutual``), or ``"nn"``,
+            ``"ratio"`` (Lowe, ``ratio`` or 0.8), ``"mutual"``, ``"lightglue"`` (DISK /
+            ALIKED features); a matcher with a conflicting ``ratio`` / ``mutual`` is an error.
 
     Returns:
         A :class:`~bclfilter.bench.pairs.Suite` of :class:`ImagePair`, buckets ``"gap 2"``, ...
@@ -604,8 +682,9 @@ def load_images_suite(spec: str, *, gaps=None, ratio: float | None = None, mutua
 
     Raises:
         FileNotFoundError: no such folder, no scene in it, or an image is missing.
-        ValueError: malformed ``cameras.json``, bad ``gaps`` / ``ratio``, a scene with fewer
-            images than the smallest gap needs.
+        ValueError: malformed ``cameras.json``, bad ``gaps`` / ``ratio`` / ``features`` /
+            ``matcher``, a scene with fewer images than the smallest gap needs.
+        MissingExtraError (an ImportError): DISK / ALIKED / LightGlue without the extra.
     """
     covisible = isinstance(gaps, str) and gaps.strip() == COVISIBLE
     gap_list = () if covisible else parse_gaps(gaps)
@@ -613,6 +692,15 @@ def load_images_suite(spec: str, *, gaps=None, ratio: float | None = None, mutua
         raise ValueError(f"ratio must be a number in (0, 1] or None, got {ratio!r}")
     if not isinstance(mutual, bool):
         raise TypeError(f"mutual must be a bool, got {type(mutual).__name__}")
+    ratio, mutual = _resolve_matching(features, matcher, ratio, mutual)
+    if features != "sift":
+        from bclfilter.features.extract import check_n_features, require_learned
+
+        check_n_features(n_features)
+        if features in ("disk", "aliked"):
+            require_learned(features)  # before any work
+            if matcher == "lightglue":
+                require_learned("lightglue", features)
     scenes = find_scenes(_resolve_dir(spec))
     plan = []
     for sc in scenes:
@@ -633,23 +721,40 @@ def load_images_suite(spec: str, *, gaps=None, ratio: float | None = None, mutua
     if progress:
         from tqdm import tqdm
 
-        it = tqdm(needed, desc=f"SIFT images:{spec}", unit="image", leave=False)
-    feats = {p: extract_features(p, n_features, contrast_threshold, cache=cache,
-                                 cache_directory=cache_directory) for p in it}
-    pairs = [make_pair(k, sc, a, b, feats[sc.path / a], feats[sc.path / b], g, ratio, mutual)
-             for k, (sc, a, b, g) in enumerate(plan)]
+        it = tqdm(needed, desc=f"{features.upper()} images:{spec}", unit="image", leave=False)
+    if features == "sift":
+        feats = {p: extract_features(p, n_features, contrast_threshold, cache=cache,
+                                     cache_directory=cache_directory) for p in it}
+        pairs = [make_pair(k, sc, a, b, feats[sc.path / a], feats[sc.path / b], g, ratio,
+                           mutual) for k, (sc, a, b, g) in enumerate(plan)]
+    else:
+        cdir = None
+        if cache:
+            cdir = (Path(cache_directory) if cache_directory is not None else cache_dir())
+            cdir = cdir / "image-features"
+        both = {p: _package_features(p, features, n_features, cdir) for p in it}
+        pairs = [make_pair(k, sc, a, b, both[sc.path / a][0], both[sc.path / b][0], g,
+                           matches=_package_matches(both[sc.path / a][1], both[sc.path / b][1],
+                                                    matcher, ratio, mutual))
+                 for k, (sc, a, b, g) in enumerate(plan)]
     matching = "plain nearest neighbour" + (f", Lowe ratio {ratio:g}" if ratio else "") + (
         ", mutual" if mutual else "")
+    if matcher == "lightglue":
+        matching = "LightGlue"
     which = "covisible pairs (pairs.json)" if covisible else \
         f"pairs {list(gap_list)} images apart"
+    extracted = f"SIFT {n_features} (contrastThreshold {contrast_threshold:g})" \
+        if features == "sift" else f"{features.upper()} {n_features}"
     desc = (f"{len(scenes)} scene(s) ({', '.join(s.name for s in scenes)}), {which}, "
-            f"SIFT {n_features} (contrastThreshold {contrast_threshold:g}), {matching}")
+            f"{extracted}, {matching}")
     info = {"path": str(_resolve_dir(spec)), "scenes": [s.name for s in scenes],
             "gaps": COVISIBLE if covisible else list(gap_list), "ratio": ratio,
             "mutual": mutual, "n_features": n_features,
             "contrast_threshold": contrast_threshold, "images": len(needed),
             "labels": "ys: squared symmetric epipolar distance (normalized), inlier < 1e-4; "
                       "sampson_px: Sampson distance in pixels"}
+    if features != "sift":  # the SIFT suites' info stays as it was
+        info.update(features=features, matcher=matcher)
     buckets = tuple(f"gap {g}" for g in gap_list)
     if covisible:  # one bucket per scene: the held-out scenes are judged one by one
         buckets = tuple(s.name for s in scenes)

@@ -47,6 +47,7 @@ import numpy as np
 
 from bclfilter.bench.metrics import FAILED_ERR_R_DEG, FAILED_ERR_T_DEG
 from bclfilter.bench.pairs import INLIER_THRESHOLD
+from bclfilter.features import EXTRACTORS, MATCHERS
 
 __all__ = [
     "DEFAULT_METHODS",
@@ -238,6 +239,9 @@ def _frame_prior(pair) -> np.ndarray:
         raise ValueError("this method needs keypoint frames and match distances (an images: "
                          "suite); the pair has coordinates only")
     k1, k2 = f1.keypoints, f2.keypoints
+    if np.isnan(k1[:, 2:4]).any() or np.isnan(k2[:, 2:4]).any():
+        raise ValueError("this method needs keypoint frames (size, angle): SIFT features; "
+                         "--features other than sift keep none")
     d1 = np.asarray(pair.distances, np.float64)
     d2 = np.maximum(np.asarray(pair.second_distances, np.float64), 1e-12)
     idx = np.stack([pair.idx1, pair.idx2], axis=1)
@@ -542,6 +546,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
                         help="images: suites: Lowe ratio test on the NN matches (default none)")
     parser.add_argument("--mutual", action="store_true",
                         help="images: suites: mutual nearest neighbours only")
+    parser.add_argument("--features", choices=EXTRACTORS, default="sift",
+                        help="images: suites: keypoints (default sift; disk and aliked need "
+                             "the 'learned' extra)")
+    parser.add_argument("--matcher", choices=MATCHERS, default=None,
+                        help="images: suites: nn, ratio (Lowe, --ratio or 0.8), mutual or "
+                             "lightglue (disk / aliked); default: nearest neighbour with "
+                             "--ratio / --mutual")
     parser.add_argument("--methods", default=None,
                         help=f"comma list of {','.join(METHODS)} (default: all; BCLNet "
                              "methods are skipped when no weights are available)")
@@ -652,8 +663,10 @@ def run_from_args(args: argparse.Namespace) -> int:
         suite = load_suite(args.suite, limit=args.limit, cache=not args.no_cache,
                            progress=not args.no_progress, gaps=getattr(args, "gaps", None),
                            ratio=getattr(args, "ratio", None),
-                           mutual=getattr(args, "mutual", False))
-    except (ValueError, FileNotFoundError) as exc:
+                           mutual=getattr(args, "mutual", False),
+                           features=getattr(args, "features", "sift"),
+                           matcher=getattr(args, "matcher", None))
+    except (ValueError, FileNotFoundError, ImportError) as exc:
         _say(f"bclfilter bench: error: {exc}")
         return 2
     if len(suite) == 0:
