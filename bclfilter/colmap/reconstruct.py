@@ -11,33 +11,61 @@ the ``matches`` table and no ``two_view_geometries`` row is written), then
 (``pycolmap.incremental_mapping``). ``verification="colmap"`` keeps COLMAP's verification in
 the matcher instead. The output is a normal COLMAP project: ``OUT/database.db`` and
 ``OUT/sparse/0, 1, ...`` (``cameras.bin``, ``images.bin``, ``points3D.bin``), largest model first.
+
+``verification="auto"`` (the default) is ``"bclfilter"`` when every camera has a prior focal
+length (given or from EXIF). Otherwise BCLNet would see coordinates skewed by COLMAP's focal
+guess (``1.2 * max(w, h)``, often 20-40 % off), so it runs two passes: COLMAP's verification
+and mapping first (``OUT/pass1/``), whose bundle adjustment estimates each camera's
+intrinsics; a camera registered in at least ``AutoConfig.min_images`` images with plausible
+parameters gets them as its prior in the database, bclfilter verifies every pair of two such
+cameras again, and the mapper runs a second time. A camera that fails the test keeps
+COLMAP's verification for its pairs; ``result["intrinsics"]`` (and ``OUT/intrinsics.json``)
+says, camera by camera, which happened and why. ``docs/sfm.md`` has the measurements.
 """
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 from bclfilter.colmap._deps import require_pycolmap
 from bclfilter.colmap.verify import verify_database
 
-__all__ = ["reconstruct", "MATCHERS", "VERIFICATIONS"]
+__all__ = ["AutoConfig", "MATCHERS", "VERIFICATIONS", "reconstruct"]
 
 MATCHERS = ("exhaustive", "sequential")
-VERIFICATIONS = ("bclfilter", "colmap")
+VERIFICATIONS = ("auto", "bclfilter", "colmap")
+
+
+@dataclass(frozen=True)
+class AutoConfig:
+    """When ``verification="auto"`` trusts the intrinsics of its first (COLMAP) pass.
+
+    A camera's bundle-adjusted parameters become its prior when it is registered in at least
+    ``min_images`` images of the first pass's largest model and its focal length lies within
+    ``[min_focal_ratio, max_focal_ratio] * max(width, height)`` with distortion parameters
+    at most ``max_extra_param`` (``pycolmap.Camera.has_bogus_params``, as COLMAP's mapper).
+    """
+
+    min_images: int = 3
+    min_focal_ratio: float = 0.1
+    max_focal_ratio: float = 10.0
+    max_extra_param: float = 1.0
 
 
 def reconstruct(image_dir: str | os.PathLike, out_dir: str | os.PathLike, *,
                 camera_model: str = "SIMPLE_RADIAL", camera_params: str | None = None,
                 single_camera: bool = False, matcher: str = "exhaustive",
-                verification: str = "bclfilter", max_image_size: int = 3200,
+                verification: str = "auto", max_image_size: int = 3200,
                 max_num_features: int = 8192, overlap: int = 10, min_inliers: int = 15,
                 threshold: float = 1.0, workers: int = 0, ray_address: str | None = None,
                 weights=None, threads: int | None = None, num_threads: int = -1,
-                seed: int = 0, overwrite: bool = False,
-                progress: bool = True) -> dict:
+                seed: int = 0, overwrite: bool = False, progress: bool = True,
+                auto: AutoConfig = AutoConfig()) -> dict:
     """Reconstruct cameras and points from the photos in ``image_dir`` into ``out_dir``.
 
     Args:
@@ -52,16 +80,21 @@ def reconstruct(image_dir: str | os.PathLike, out_dir: str | os.PathLike, *,
             ``bclfilter.colmap.verify`` says what bclfilter then does).
         single_camera: one camera shared by all images (``CameraMode.SINGLE``).
         matcher: ``"exhaustive"`` or ``"sequential"`` (``overlap`` neighbours per image).
-        verification: ``"bclfilter"`` or ``"colmap"`` (COLMAP's own, for comparison).
+        verification: ``"auto"`` (module docstring), ``"bclfilter"`` (one pass; uncalibrated
+            cameras with COLMAP's focal guess) or ``"colmap"`` (COLMAP's own, for comparison).
         max_image_size, max_num_features: SIFT extraction.
         min_inliers, threshold, workers, ray_address, weights, threads: of
             ``verify_database``.
         num_threads: COLMAP's threads (-1: all). seed: COLMAP's random seed.
         progress: progress bar of the verification.
+        auto: the trust test of ``verification="auto"``'s first-pass intrinsics.
 
     Returns:
         ``{"reconstructions": {k: pycolmap.Reconstruction}, "database": Path, "sparse": Path,
-        "verify": summary or None, "seconds": {"extract", "match", "verify", "map"}}``.
+        "verify": summary or None, "verification": what ran (``"bclfilter"``, ``"colmap"`` or
+        ``"two-pass"``), "intrinsics": per camera id ``{"source", "reason", "params",
+        "registered_images"}`` for ``"auto"`` with uncalibrated cameras (else ``None``),
+        "seconds": {"extract", "match", "verify", "map"}`` (two-pass: also ``"pass1_map"``)}``.
     """
     pycolmap = require_pycolmap()
     image_dir, out_dir = Path(image_dir), Path(out_dir)
@@ -103,10 +136,16 @@ def reconstruct(image_dir: str | os.PathLike, out_dir: str | os.PathLike, *,
                               extraction_options=extraction, device=pycolmap.Device.cpu)
     seconds["extract"] = time.perf_counter() - t
 
+    with pycolmap.Database.open(str(db_path)) as db:
+        calibrated = all(c.has_prior_focal_length for c in db.read_all_cameras())
+    ran = verification
+    if verification == "auto":
+        ran = "bclfilter" if calibrated else "two-pass"
+
     t = time.perf_counter()
     matching = pycolmap.FeatureMatchingOptions()
     matching.num_threads = num_threads
-    matching.skip_geometric_verification = verification == "bclfilter"
+    matching.skip_geometric_verification = ran == "bclfilter"
     geometry = pycolmap.TwoViewGeometryOptions()
     geometry.min_num_inliers = min_inliers
     geometry.ransac.random_seed = seed
@@ -120,20 +159,84 @@ def reconstruct(image_dir: str | os.PathLike, out_dir: str | os.PathLike, *,
                                   verification_options=geometry, device=pycolmap.Device.cpu)
     seconds["match"] = time.perf_counter() - t
 
-    summary = None
+    def mapping_pass(into: Path) -> dict:
+        mapping = pycolmap.IncrementalPipelineOptions()
+        mapping.num_threads = num_threads
+        mapping.random_seed = seed
+        mapping.min_num_matches = min_inliers
+        return dict(pycolmap.incremental_mapping(db_path, image_dir, into, options=mapping))
+
+    verify = dict(min_inliers=min_inliers, workers=workers, ray_address=ray_address,
+                  threshold=threshold, weights=weights, threads=threads, progress=progress)
+    summary, intrinsics = None, None
     t = time.perf_counter()
-    if verification == "bclfilter":
-        summary = verify_database(db_path, min_inliers=min_inliers, workers=workers,
-                                  ray_address=ray_address, threshold=threshold, weights=weights,
-                                  threads=threads, progress=progress)
+    if ran == "bclfilter":
+        summary = verify_database(db_path, **verify)
+    elif ran == "two-pass":
+        pass1 = out_dir / "pass1"
+        shutil.rmtree(pass1, ignore_errors=True)
+        pass1.mkdir()
+        t1 = time.perf_counter()
+        first = mapping_pass(pass1)
+        seconds["pass1_map"] = time.perf_counter() - t1
+        intrinsics = _adopt_intrinsics(pycolmap, db_path, first, auto)
+        (out_dir / "intrinsics.json").write_text(json.dumps(
+            {str(k): v for k, v in intrinsics.items()}, indent=1))
+        pairs = _pairs_of_cameras(pycolmap, db_path, {c for c, v in intrinsics.items()
+                                                      if v["source"] == "pass1"})
+        t = time.perf_counter()
+        if pairs:
+            summary = verify_database(db_path, pairs=pairs, **verify)
     seconds["verify"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    mapping = pycolmap.IncrementalPipelineOptions()
-    mapping.num_threads = num_threads
-    mapping.random_seed = seed
-    mapping.min_num_matches = min_inliers
-    recs = pycolmap.incremental_mapping(db_path, image_dir, sparse, options=mapping)
+    recs = mapping_pass(sparse)
     seconds["map"] = time.perf_counter() - t
-    return {"reconstructions": dict(recs), "database": db_path, "sparse": sparse,
-            "verify": summary, "seconds": seconds}
+    return {"reconstructions": recs, "database": db_path, "sparse": sparse,
+            "verify": summary, "verification": ran, "intrinsics": intrinsics,
+            "seconds": seconds}
+
+
+def _adopt_intrinsics(pycolmap, db_path: Path, models: dict, auto: AutoConfig) -> dict:
+    """Per camera of the database: adopt the first pass's bundle-adjusted parameters as its
+    prior (``has_prior_focal_length``) where ``auto`` trusts them; say why not elsewhere."""
+    best = max(models.values(), key=lambda r: r.num_reg_images(), default=None)
+    out = {}
+    with pycolmap.Database.open(str(db_path)) as db:
+        for cam in db.read_all_cameras():
+            cid = int(cam.camera_id)
+            seen = 0 if best is None else sum(
+                1 for im in best.images.values() if im.camera_id == cid and im.has_pose)
+            entry = {"source": "colmap", "registered_images": seen, "model": cam.model.name,
+                     "params": [float(v) for v in cam.params], "guess": True}
+            if seen < auto.min_images:
+                entry["reason"] = (f"registered in {seen} image(s) of the first pass's largest "
+                                   f"model (fewer than {auto.min_images})")
+            else:
+                est = best.cameras[cid]
+                if est.has_bogus_params(auto.min_focal_ratio, auto.max_focal_ratio,
+                                        auto.max_extra_param):
+                    entry["reason"] = (f"implausible first-pass parameters "
+                                       f"{[round(float(v), 4) for v in est.params]}")
+                else:
+                    cam.params = est.params
+                    cam.has_prior_focal_length = True
+                    db.update_camera(cam)
+                    entry.update(source="pass1", guess=False,
+                                 params=[float(v) for v in est.params],
+                                 reason=f"bundle adjustment of {seen} registered images")
+            out[cid] = entry
+    return out
+
+
+def _pairs_of_cameras(pycolmap, db_path: Path, cameras: set) -> list[tuple[str, str]]:
+    """The matched image pairs (by name) whose two images both have a camera in ``cameras``."""
+    with pycolmap.Database.open(str(db_path)) as db:
+        images = {im.image_id: im for im in db.read_all_images()}
+        pair_ids, counts = db.read_num_matches()
+    out = []
+    for pid, c in zip(pair_ids, counts):
+        i1, i2 = (int(v) for v in pycolmap.pair_id_to_image_pair(int(pid)))
+        if c > 0 and images[i1].camera_id in cameras and images[i2].camera_id in cameras:
+            out.append((images[i1].name, images[i2].name))
+    return out

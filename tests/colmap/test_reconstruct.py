@@ -79,3 +79,56 @@ def test_reconstruct_shipped_scene_registers_every_image(tmp_path, scene):
     assert rec.num_reg_images() == n_images
     err = _centre_error(rec, scene)
     assert err.max() < 0.05  # metres; measured max 5.2 mm (fountain), 8.4 mm (Herz-Jesus)
+
+
+def _four_images(tmp_path):
+    images = tmp_path / "images"
+    images.mkdir()
+    for n in ("0003.jpg", "0004.jpg", "0005.jpg", "0006.jpg"):
+        shutil.copy(STRECHA / "fountain-P11" / n, images / n)
+    return images
+
+
+def _gt_focal(scene: str) -> float:
+    cams = json.loads((STRECHA / scene / "cameras.json").read_text())["cameras"]
+    return float(np.asarray(next(iter(cams.values()))["K"])[0, 0])
+
+
+def test_auto_without_intrinsics_runs_two_passes_and_adopts_the_focal(tmp_path):
+    out = tmp_path / "out"
+    res = reconstruct(_four_images(tmp_path), out, single_camera=True, max_num_features=1024,
+                      num_threads=1, threads=1, progress=False)
+    assert res["verification"] == "two-pass"
+    (cid, entry), = res["intrinsics"].items()
+    assert entry["source"] == "pass1" and entry["registered_images"] == 4
+    # COLMAP's guess is 1.2 * max(w, h); the first pass's bundle adjustment is near the truth
+    assert abs(entry["params"][0] / _gt_focal("fountain-P11") - 1) < 0.05
+    with pycolmap.Database.open(str(out / "database.db")) as db:
+        cam = db.read_camera(cid)
+    assert cam.has_prior_focal_length and cam.params[0] == pytest.approx(entry["params"][0])
+    assert res["verify"]["calibrated"] == res["verify"]["verified"] == 6  # all pairs again
+    assert json.loads((out / "intrinsics.json").read_text())[str(cid)] == entry
+    assert (out / "pass1" / "0").is_dir() and "pass1_map" in res["seconds"]
+    rec = max(res["reconstructions"].values(), key=lambda r: r.num_reg_images())
+    assert rec.num_reg_images() == 4
+
+
+def test_auto_keeps_colmaps_verification_for_a_camera_it_cannot_trust(tmp_path):
+    from bclfilter.colmap.reconstruct import AutoConfig
+
+    res = reconstruct(_four_images(tmp_path), tmp_path / "out", single_camera=True,
+                      max_num_features=1024, num_threads=1, threads=1, progress=False,
+                      auto=AutoConfig(min_images=5))
+    (cid, entry), = res["intrinsics"].items()
+    assert entry["source"] == "colmap" and entry["guess"]
+    assert "fewer than 5" in entry["reason"]
+    assert res["verify"] is None  # no pair of trusted cameras: COLMAP's rows stay
+    assert len(read_rows(tmp_path / "out" / "database.db")) == 6
+
+
+def test_auto_with_intrinsics_is_one_bclfilter_pass(tmp_path):
+    res = reconstruct(_four_images(tmp_path), tmp_path / "out", camera_model="PINHOLE",
+                      camera_params=pinhole_params("fountain-P11"), single_camera=True,
+                      max_num_features=1024, num_threads=1, threads=1, progress=False)
+    assert res["verification"] == "bclfilter" and res["intrinsics"] is None
+    assert res["verify"]["calibrated"] == 6 and "pass1_map" not in res["seconds"]
