@@ -11,6 +11,10 @@ the camera-centre error after a least-squares similarity alignment of ALL regist
 the ground-truth centres ``-R^T t`` (``pycolmap.estimate_sim3d``; no RANSAC, so no image is left
 out of the error), in the ground truth's units (metres).
 
+Verifications: ``colmap``, ``bclfilter`` (one pass) and ``auto`` (the default of
+``reconstruct``: two passes without intrinsics). The table also gives the largest model's
+mean focal length over the true one and the wall time of the whole reconstruction.
+
 ``--calibration gt`` gives COLMAP the ground-truth intrinsics (shifted by +0.5 px to COLMAP's
 convention) as prior; ``--calibration none`` lets COLMAP guess (SIMPLE_RADIAL, focal
 1.2 x max side, no prior: bclfilter's "approx" path).
@@ -89,6 +93,11 @@ def run_scene(folder: Path, verification: str, calibration: str, work: Path, arg
         return {**row, "registered": 0, "points3D": 0, "reproj_px": float("nan"),
                 "centre": {"aligned": 0, "mean_m": float("nan"), "max_m": float("nan")}}
     rec = max(recs.values(), key=lambda r: r.num_reg_images())
+    row["seconds_parts"] = {k: round(v, 1) for k, v in res["seconds"].items()}
+    row["ran"] = res.get("verification", verification)
+    focal_gt = float(next(iter(cams.values()))["K"][0, 0])
+    row["focal_ratio"] = float(np.mean([c.mean_focal_length() for c in rec.cameras.values()])
+                               / focal_gt)
     return {**row, "registered": rec.num_reg_images(), "points3D": rec.num_points3D(),
             "reproj_px": rec.compute_mean_reprojection_error(),
             "centre": centre_errors(rec, cams)}
@@ -107,12 +116,15 @@ def weights_record() -> dict:
 
 def table(rows: list[dict]) -> str:
     out = ["| scene | verification | registered | models | mean reproj. error (px) | 3D points "
-           "| centre error mean / max (m) |", "|---|---|---|---|---|---|---|"]
+           "| centre error median / mean / max (m) | focal / true | seconds |",
+           "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         c = r["centre"]
         out.append(f"| {r['scene']} | {r['verification']} | {r['registered']} / {r['images']} "
                    f"| {r['models']} | {r['reproj_px']:.3f} | {r['points3D']} "
-                   f"| {c['mean_m']:.4f} / {c['max_m']:.4f} |")
+                   f"| {c.get('median_m', float('nan')):.4f} / {c['mean_m']:.4f} / "
+                   f"{c['max_m']:.4f} | {r.get('focal_ratio', float('nan')):.3f} "
+                   f"| {r['seconds']} |")
     return "\n".join(out)
 
 
@@ -132,12 +144,13 @@ def main(argv=None) -> int:
     root = Path(args.root)
     work_root = Path(args.work) if args.work else Path(tempfile.mkdtemp(prefix="colmap_eval_"))
     rows = []
-    weights = weights_record() if "bclfilter" in args.verifications.split(",") else None
+    learned = {"bclfilter", "auto"} & set(args.verifications.split(","))
+    weights = weights_record() if learned else None
     for scene in args.scenes.split(","):
         for verification in args.verifications.split(","):
             row = run_scene(root / scene, verification, args.calibration,
                             work_root / scene, args)
-            if verification == "bclfilter":
+            if verification in learned:
                 row["weights"] = weights
             rows.append(row)
             print(json.dumps(row, default=float), file=sys.stderr, flush=True)

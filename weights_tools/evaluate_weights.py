@@ -3,6 +3,8 @@
     python -m weights_tools.evaluate_weights v1 --out runs/eval/v1          # or a path
     python -m weights_tools.evaluate_weights runs/v2/best_fp16.pt --out runs/eval/v2
     python -m weights_tools.evaluate_weights --compare runs/eval/v1 runs/eval/v2
+    python -m weights_tools.evaluate_weights W --heldout DATA --out runs/eval/w   # + real
+    python -m weights_tools.evaluate_weights --compare runs/eval/v2 runs/eval/w --rule v3
 
 The measurement runs, each in its own process on one thread (``OMP_NUM_THREADS=1``, the
 weights passed as ``--weights`` / ``$BCLFILTER_WEIGHTS``):
@@ -13,7 +15,10 @@ weights passed as ``--weights`` / ``$BCLFILTER_WEIGHTS``):
   (1024 px; validation only, never trained on): gaps 2-4 plain nearest
   neighbour and Lowe ratio 0.8 (``network``: the paper's network-only protocol, as the bench's
   ``bcl``; ``network-pipeline``: ``find_essential_bcl(refine=None)``, fallbacks scored as
-  failures; ``default``, ``default-kp``), gaps 5-6 plain NN (``default``, ``default-kp``).
+  failures; ``default``, ``default-kp``), gaps 5-6 plain NN (``default``, ``default-kp``);
+* with ``--heldout DATA`` (the built held-out real scenes, ``weights_tools.real_data``):
+  ``bclfilter bench --suite images:DATA --gaps covisible --methods bcl,default``, plain NN
+  (``heldout_nn.json``) and ``--ratio 0.8`` (``heldout_ratio.json``), one bucket per scene.
 
 Each writes its own file under ``--out`` (``synthetic-v1.json``, ``rendered-v1.json``,
 ``strecha_*.json``) and ``summary.json`` gathers ``{row: {"mAP5": .., "median": ..}}``
@@ -39,12 +44,19 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _jobs(weights: str, out: Path) -> list[tuple[str, list[str]]]:
+def _jobs(weights: str, out: Path, heldout: Path | None = None
+          ) -> list[tuple[str, list[str]]]:
     """``(file stem, command)`` of each measurement (the Strecha ones get ``--json`` later)."""
     bench = [sys.executable, "-m", "bclfilter.cli", "bench", "--max-iters", "10000",
              "--threads", "1", "--weights", weights]
     strecha = [sys.executable, str(ROOT / "benchmarks" / "strecha_estimation.py")]
-    return [
+    real = [] if heldout is None else [
+        (f"heldout_{style}", [sys.executable, "-m", "bclfilter.cli", "bench", "--threads", "1",
+                              "--weights", weights, "--suite", f"images:{heldout}", "--gaps",
+                              "covisible", "--methods", "bcl,default", *extra, "--json",
+                              str(out / f"heldout_{style}.json")])
+        for style, extra in (("nn", []), ("ratio", ["--ratio", "0.8"]))]
+    return real + [
         ("synthetic-v1", bench + ["--suite", "synthetic-v1", "--methods", "default", "--json",
                                   str(out / "synthetic-v1.json")]),
         ("rendered-v1", bench + ["--suite", "rendered-v1", "--methods", "bcl,default", "--json",
@@ -58,10 +70,11 @@ def _jobs(weights: str, out: Path) -> list[tuple[str, list[str]]]:
     ]
 
 
-def measure(weights: str, out: Path, only: list[str] | None = None) -> dict:
+def measure(weights: str, out: Path, only: list[str] | None = None,
+            heldout: Path | None = None) -> dict:
     """Run every job for ``weights`` (or only the jobs whose file stems ``only`` names, into a
     directory that holds the others' files already); returns (and writes) the summary."""
-    jobs = _jobs(weights, out)
+    jobs = _jobs(weights, out, heldout)
     if only is not None:
         unknown = sorted(set(only) - {stem for stem, _ in jobs})
         if unknown:
@@ -109,7 +122,7 @@ def summarise(out: Path) -> dict:
     """``{row name: {"mAP5", "median"}}`` from the files a :func:`measure` wrote (a suite
     whose file is not there yet, in a directory that ``--jobs`` filled in part, has no rows)."""
     rows: dict[str, dict] = {}
-    for suite in ("synthetic-v1", "rendered-v1"):
+    for suite in ("synthetic-v1", "rendered-v1", "heldout_nn", "heldout_ratio"):
         if not (out / f"{suite}.json").is_file():
             continue
         res = json.loads((out / f"{suite}.json").read_text())
@@ -229,6 +242,50 @@ def compare(a: Path, b: Path, alpha: float = 0.05) -> tuple[str, bool]:
     return "\n".join(lines), ok
 
 
+#: RULE.md of v3 (docs/weights/v3/RULE.md): (check, rows, least difference B - A).
+def _v3_checks(rows_a: dict, rows_b: dict) -> list[tuple[str, bool, str]]:
+    def mean(rows, suite, method):
+        vals = [r["mAP5"] for k, r in rows.items()
+                if k.startswith(f"{suite} {method} ") and not k.endswith(" all")]
+        return sum(vals) / len(vals) if vals else float("nan")
+
+    out = []
+    d = {s: mean(rows_b, f"heldout_{s}", "bcl") - mean(rows_a, f"heldout_{s}", "bcl")
+         for s in ("nn", "ratio")}
+    ok1 = (d["nn"] >= 2.0 and d["ratio"] >= -1.0) or (d["ratio"] >= 2.0 and d["nn"] >= -1.0)
+    out.append(("1 network only, held-out mean", ok1,
+                f"NN {d['nn']:+.2f}, ratio {d['ratio']:+.2f}"))
+    d2 = {s: mean(rows_b, f"heldout_{s}", "default") - mean(rows_a, f"heldout_{s}", "default")
+          for s in ("nn", "ratio")}
+    out.append(("2 default path, held-out mean", min(d2.values()) >= -0.5,
+                f"NN {d2['nn']:+.2f}, ratio {d2['ratio']:+.2f}"))
+    worst3 = [(k, rows_b[k]["mAP5"] - rows_a[k]["mAP5"]) for k in rows_a
+              if k.startswith("strecha_") and k in rows_b and not k.endswith("default-kp")]
+    low3 = min(worst3, key=lambda kv: kv[1]) if worst3 else ("-", 0.0)
+    out.append(("3 Strecha rows", all(v >= -2.0 for _, v in worst3),
+                f"worst {low3[0]} {low3[1]:+.2f}"))
+    worst4 = [(k, rows_b[k]["mAP5"] - rows_a[k]["mAP5"]) for k in rows_a
+              if k.split(" ")[0] in ("synthetic-v1", "rendered-v1") and " default " in f"{k} "
+              and not k.endswith(" all") and k in rows_b]
+    low4 = min(worst4, key=lambda kv: kv[1]) if worst4 else ("-", 0.0)
+    out.append(("4 generated buckets, default", all(v >= -1.0 for _, v in worst4),
+                f"worst {low4[0]} {low4[1]:+.2f}"))
+    return out
+
+
+def compare_v3(a: Path, b: Path) -> tuple[str, bool]:
+    """The v3 rule (``docs/weights/v3/RULE.md``): each check, PASS / FAIL, and the figures;
+    plus the selection metric (mean of check 1's two held-out network-only means)."""
+    ra = json.loads((a / "summary.json").read_text())["rows"]
+    rb = json.loads((b / "summary.json").read_text())["rows"]
+    checks = _v3_checks(ra, rb)
+    lines = ["| check | result | figures |", "|---|---|---|"]
+    lines += [f"| {name} | {'PASS' if ok else 'FAIL'} | {fig} |" for name, ok, fig in checks]
+    ok = all(c[1] for c in checks)
+    lines.append(f"\nv3 rule: {'PASS' if ok else 'FAIL'}")
+    return "\n".join(lines), ok
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m weights_tools.evaluate_weights",
                                  description=__doc__.splitlines()[0])
@@ -236,17 +293,24 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, help="directory for the results")
     ap.add_argument("--compare", nargs=2, type=Path, metavar=("A", "B"),
                     help="two --out directories: print them side by side and the rule")
+    ap.add_argument("--heldout", type=Path, default=None,
+                    help="also the held-out real scenes in this folder (heldout_* jobs)")
+    ap.add_argument("--rule", choices=("v2", "v3"), default="v2",
+                    help="with --compare: v2's rule (no gated row worse) or v3's RULE.md")
     ap.add_argument("--jobs", help="comma-separated job stems to (re)run into an existing "
                                    "--out, e.g. strecha_gaps234_nn,strecha_gaps234_ratio")
     args = ap.parse_args(argv)
     if args.compare:
         text, ok = compare(*args.compare)
         print(text)
+        if args.rule == "v3":
+            text, ok = compare_v3(*args.compare)
+            print("\n" + text)
         return 0 if ok else 1
     if not args.weights or not args.out:
         ap.error("give WEIGHTS and --out (or --compare A B)")
     summary = measure(args.weights, args.out,
-                      args.jobs.split(",") if args.jobs else None)
+                      args.jobs.split(",") if args.jobs else None, heldout=args.heldout)
     for row, r in summary["rows"].items():
         print(f"{row:45s} mAP5 {r['mAP5']:6.2f}  median {r['median']}")
     return 0

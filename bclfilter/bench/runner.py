@@ -549,6 +549,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.add_argument("--features", choices=EXTRACTORS, default="sift",
                         help="images: suites: keypoints (default sift; disk and aliked need "
                              "the 'learned' extra)")
+    parser.add_argument("--n-features", type=int, default=None,
+                        help="images: suites: keypoints per image (default 2000)")
     parser.add_argument("--matcher", choices=MATCHERS, default=None,
                         help="images: suites: nn, ratio (Lowe, --ratio or 0.8), mutual or "
                              "lightglue (disk / aliked); default: nearest neighbour with "
@@ -665,7 +667,8 @@ def run_from_args(args: argparse.Namespace) -> int:
                            ratio=getattr(args, "ratio", None),
                            mutual=getattr(args, "mutual", False),
                            features=getattr(args, "features", "sift"),
-                           matcher=getattr(args, "matcher", None))
+                           matcher=getattr(args, "matcher", None),
+                           n_features=getattr(args, "n_features", None))
     except (ValueError, FileNotFoundError, ImportError) as exc:
         _say(f"bclfilter bench: error: {exc}")
         return 2

@@ -364,7 +364,8 @@ def _load_h5(path: str, limit: int | None) -> Suite:
 def load_suite(name: str, *, limit: int | None = None, cache: bool = True,
                progress: bool = False, cache_directory: str | os.PathLike | None = None,
                gaps=None, ratio: float | None = None, mutual: bool = False,
-               features: str = "sift", matcher: str | None = None) -> Suite:
+               features: str = "sift", matcher: str | None = None,
+               n_features: int | None = None) -> Suite:
     """Load (generate, or read from the cache) a benchmark suite.
 
     Args:
@@ -375,7 +376,8 @@ def load_suite(name: str, *, limit: int | None = None, cache: bool = True,
             read directly and never cached).
         progress: a tqdm bar while generating.
         cache_directory: overrides :func:`cache_dir`.
-        gaps, ratio, mutual, features, matcher: options of the ``images:`` suites only
+        gaps, ratio, mutual, features, matcher, n_features: options of the ``images:``
+            suites only
             (:func:`bclfilter.bench.images.load_images_suite`).
 
     Returns:
@@ -393,10 +395,12 @@ def load_suite(name: str, *, limit: int | None = None, cache: bool = True,
 
         return load_images_suite(name[7:], gaps=gaps, ratio=ratio, mutual=mutual, limit=limit,
                                  cache=cache, cache_directory=cache_directory,
-                                 progress=progress, features=features, matcher=matcher)
-    if gaps is not None or ratio is not None or mutual or features != "sift" or matcher:
-        raise ValueError(f"gaps / ratio / mutual / features / matcher apply to 'images:' "
-                         f"suites only, not {name!r}")
+                                 progress=progress, features=features, matcher=matcher,
+                                 **({} if n_features is None else {"n_features": n_features}))
+    if gaps is not None or ratio is not None or mutual or features != "sift" or matcher \
+            or n_features is not None:
+        raise ValueError(f"gaps / ratio / mutual / features / matcher / n_features apply to "
+                         f"'images:' suites only, not {name!r}")
     if name.startswith("h5:"):
         return _load_h5(name[3:], limit)
     if name not in SUITES:

@@ -1,6 +1,6 @@
 import json
 
-from weights_tools.evaluate_weights import _jobs, compare, summarise
+from weights_tools.evaluate_weights import _jobs, compare, compare_v3, summarise
 
 
 def _write(out, default_5pct, network_5pct, strecha_default):
@@ -117,7 +117,7 @@ def test_measure_reruns_only_the_named_jobs_and_records_it(tmp_path, monkeypatch
               "open(p, 'w'))")
     fake = [("synthetic-v1", [sys.executable, "-c", "raise SystemExit(3)"]),
             ("strecha_gaps234_nn", [sys.executable, "-c", writer])]
-    monkeypatch.setattr(ev, "_jobs", lambda weights, out: fake)
+    monkeypatch.setattr(ev, "_jobs", lambda weights, out, heldout=None: fake)
     summary = ev.measure("v2", tmp_path / "a", only=["strecha_gaps234_nn"])   # not the failing one
     assert summary["rows"]["strecha_gaps234_nn network"]["mAP5"] == 55.0
     assert "strecha_gaps234_nn default" not in summary["rows"]     # the file was rewritten
@@ -143,9 +143,54 @@ def test_measure_into_a_new_directory_with_only_some_jobs(tmp_path, monkeypatch)
     writer = ("import json, sys; p = sys.argv[sys.argv.index('--json') + 1]; "
               "json.dump({'network': {'mAP5': 80.0, 'median': 1.0, 'errs': [1.0] * 60}}, "
               "open(p, 'w'))")
-    monkeypatch.setattr(ev, "_jobs", lambda weights, out: [
+    monkeypatch.setattr(ev, "_jobs", lambda weights, out, heldout=None: [
         ("synthetic-v1", [sys.executable, "-c", "raise SystemExit(3)"]),
         ("strecha_gaps234_ratio", [sys.executable, "-c", writer])])
     summary = ev.measure("v2", tmp_path / "new", only=["strecha_gaps234_ratio"])
     assert list(summary["rows"]) == ["strecha_gaps234_ratio network"]
     assert json.loads((tmp_path / "new" / "summary.json").read_text()) == summary
+
+
+def _write_v3(out, bcl_nn, bcl_ratio, default_nn, strecha_default=98.3, synth_default=0.31):
+    """Two held-out scenes per style (the rule takes the mean over scenes)."""
+    _write(out, synth_default, 0.05, strecha_default)
+    for style, bcl, default in (("nn", bcl_nn, default_nn), ("ratio", bcl_ratio, 0.7)):
+        res = {"results": {
+            "bcl": {"lund": {"num_pairs": 40, "mAP5": bcl[0], "median_err_R": 3.0},
+                    "watch": {"num_pairs": 40, "mAP5": bcl[1], "median_err_R": 3.0},
+                    "all": {"num_pairs": 80, "mAP5": 0.0, "median_err_R": 3.0}},
+            "default": {"lund": {"num_pairs": 40, "mAP5": default, "median_err_R": 1.0},
+                        "watch": {"num_pairs": 40, "mAP5": default, "median_err_R": 1.0}}}}
+        (out / f"heldout_{style}.json").write_text(json.dumps(res))
+    (out / "summary.json").write_text(json.dumps({"rows": summarise(out)}))
+
+
+def test_v3_rule_checks_the_heldout_means(tmp_path):
+    _write_v3(tmp_path / "v2", (0.50, 0.30), (0.40, 0.40), 0.70)
+    rows = json.loads((tmp_path / "v2" / "summary.json").read_text())["rows"]
+    assert rows["heldout_nn bcl lund"]["mAP5"] == 50.0
+    # network only +2.5 on NN (mean of +5 and 0), ratio -0.5: check 1 passes, all pass
+    _write_v3(tmp_path / "b", (0.55, 0.30), (0.40, 0.39), 0.70)
+    text, ok = compare_v3(tmp_path / "v2", tmp_path / "b")
+    assert ok and "| 1 network only, held-out mean | PASS | NN +2.50, ratio -0.50 |" in text
+    # +1.5 only: check 1 fails
+    _write_v3(tmp_path / "c", (0.53, 0.30), (0.40, 0.40), 0.70)
+    assert not compare_v3(tmp_path / "v2", tmp_path / "c")[1]
+    # a better network, but the default path 1 point lower on the held-out scenes: check 2
+    _write_v3(tmp_path / "d", (0.60, 0.40), (0.50, 0.50), 0.69)
+    text, ok = compare_v3(tmp_path / "v2", tmp_path / "d")
+    assert not ok and "| 2 default path, held-out mean | FAIL |" in text
+    # Strecha 3 points lower: check 3; a generated bucket 2 points lower: check 4
+    _write_v3(tmp_path / "e", (0.60, 0.40), (0.50, 0.50), 0.70, strecha_default=95.3)
+    assert "| 3 Strecha rows | FAIL |" in compare_v3(tmp_path / "v2", tmp_path / "e")[0]
+    _write_v3(tmp_path / "f", (0.60, 0.40), (0.50, 0.50), 0.70, synth_default=0.29)
+    assert "| 4 generated buckets, default | FAIL |" in compare_v3(tmp_path / "v2",
+                                                                   tmp_path / "f")[0]
+
+
+def test_heldout_jobs_only_with_a_folder(tmp_path):
+    assert not any(s.startswith("heldout") for s, _ in _jobs("v2", tmp_path))
+    jobs = dict(_jobs("v3", tmp_path, heldout=tmp_path / "data"))
+    assert "--ratio" not in jobs["heldout_nn"] and "0.8" in jobs["heldout_ratio"]
+    assert f"images:{tmp_path / 'data'}" in jobs["heldout_nn"]
+    assert "covisible" in jobs["heldout_ratio"] and "bcl,default" in jobs["heldout_nn"]
