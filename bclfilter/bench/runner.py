@@ -71,6 +71,8 @@ class MethodSpec:
     label: str
     backend: str | None  # estimator backend name, None for the network-only method
     uses_model: bool
+    #: ``PipelineConfig`` changes of a pipeline method (``None``: the defaults)
+    config: tuple = ()
 
 
 METHODS: dict[str, MethodSpec] = {
@@ -83,13 +85,17 @@ METHODS: dict[str, MethodSpec] = {
         MethodSpec("default", "bclfilter default (BCLNet + PoseLib)", "POSELIB", True),
         MethodSpec("default+kp", "bclfilter default + keypoint frames (AdaLAM prior)",
                    "POSELIB", True),
+        MethodSpec("default+clean", "bclfilter default, clean-input shortcut at 0.8",
+                   "POSELIB", True, (("clean_inlier_ratio", 0.8),)),
         MethodSpec("adalam+poselib", "AdaLAM + PoseLib", "POSELIB", False),
         MethodSpec("adalam+magsac", "AdaLAM + USAC_MAGSAC", "USAC_MAGSAC", False),
     )
 }
 #: Methods that need keypoint frames and match scores (``images:`` suites).
 FRAME_METHODS = ("default+kp", "adalam+poselib", "adalam+magsac")
-DEFAULT_METHODS = tuple(m for m in METHODS if m not in FRAME_METHODS)
+#: Variants of the default path measured on request only.
+VARIANT_METHODS = ("default+clean",)
+DEFAULT_METHODS = tuple(m for m in METHODS if m not in FRAME_METHODS + VARIANT_METHODS)
 
 
 # ----------------------------------------------------------------------------- per pair
@@ -168,9 +174,12 @@ class _Runner:
         if self.spec.backend is None:
             return self._network_only(pair, x, gt, t0)
         prior = [_frame_prior(pair)] if self.spec.key == "default+kp" else None
+        from bclfilter.pipeline.config import PipelineConfig
+
         res = self._pipeline(self.model, x[:, :2], x[:, 2:], th, refine=self.spec.backend,
                              prob=self.prob, max_iters=self.max_iters, device=self.device,
-                             focal=focal, **({"prior": prior[0]} if prior else {}))
+                             focal=focal, config=PipelineConfig(**dict(self.spec.config)),
+                             **({"prior": prior[0]} if prior else {}))
         return self._finish(res.E, x, np.asarray(res.inliers, bool), gt, pair, t0,
                             fallback=res.fallback, pose=(res.R, res.t))
 

@@ -55,6 +55,13 @@ class PipelineConfig:
     #: loss at ``refit_scale * threshold``.
     refit_rounds: int = 2
     refit_scale: float = 0.25
+    #: Clean-input shortcut of the default path (PoseLib behind the network): PoseLib first
+    #: runs on all points with at least ``clean_min_iters`` iterations; where its model's
+    #: inlier ratio reaches ``clean_inlier_ratio`` the network is skipped and that model
+    #: (refitted) is the answer (``selection["kept"] == "plain"``, reason ``clean input``).
+    #: ``None`` turns it off.
+    clean_inlier_ratio: float | None = None
+    clean_min_iters: int = 50
     #: torch threads of the network's forward on CPU (``bclfilter.threads``): ``"auto"``
     #: (the caller's ``torch.get_num_threads()``, capped by the cores other processes leave
     #: free when it starts), an integer >= 1, or ``None`` (torch's count as it is).
@@ -72,6 +79,15 @@ class PipelineConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not v >= 0:
                 raise ValueError(f"PipelineConfig.{name} must be a number >= 0, got {v!r}")
+        c = self.clean_inlier_ratio
+        if c is not None and (isinstance(c, bool) or not isinstance(c, (int, float))
+                              or not 0 < c <= 1):
+            raise ValueError(f"PipelineConfig.clean_inlier_ratio must be a number in (0, 1] or "
+                             f"None, got {c!r}")
+        if isinstance(self.clean_min_iters, bool) or not isinstance(self.clean_min_iters, int) \
+                or self.clean_min_iters < 1:
+            raise ValueError(f"PipelineConfig.clean_min_iters must be an integer >= 1, got "
+                             f"{self.clean_min_iters!r}")
         t = self.threads
         if not (t is None or t == "auto" or (isinstance(t, int) and not isinstance(t, bool)
                                              and t >= 1)):

@@ -25,6 +25,8 @@ The paths (the acceptance rule and the inlier test of ``pipeline.acceptance`` in
   reports it.
 * **Keypoint prior** (``priors``): where an independent filter (AdaLAM on keypoint frames,
   ``pipeline.prior``) accepts enough matches, the estimator sees only those.
+* **Clean-input shortcut** (``config.clean_inlier_ratio``, off by default): where PoseLib
+  alone on all points finds a model with that inlier ratio, the network is skipped.
 * **Fallback**: the named estimator (PoseLib when none was named) on all points, when the
   network cannot run or its result is degenerate; ``fallback`` says why.
 
@@ -56,8 +58,8 @@ from bclfilter.pipeline.refine import (
 from bclfilter.robust import EssentialBackend, get_backend
 from bclfilter.threads import network_threads
 
-__all__ = ["PipelineResult", "estimate_normalized", "estimate_normalized_batch", "fallback",
-           "finish"]
+__all__ = ["PipelineResult", "clean_shortcut", "estimate_normalized",
+           "estimate_normalized_batch", "fallback", "finish"]
 
 _DEFAULT_CONFIG = PipelineConfig()
 
@@ -253,6 +255,44 @@ def finish(x1n, x2n, threshold, e_hat, scores, kept, network_ms, refine, focal, 
                           R=model.R, t=model.t, selection=selection)
 
 
+def clean_shortcut(x1n, x2n, threshold, refine, focal, prob, max_iters,
+                   config: PipelineConfig) -> PipelineResult | None:
+    """The default path's answer without the network where the input is already clean.
+
+    PoseLib runs on all points, allowed to stop after ``config.clean_min_iters`` iterations
+    (its dynamic bound ends a clean set's run after tens); if its model, refitted, has an
+    inlier ratio of at least ``config.clean_inlier_ratio``, any ranking the network could
+    give would lead PoseLib to the same model, so that model is returned. ``None`` when the
+    shortcut does not apply (off, another estimator, or too few inliers).
+    """
+    if config.clean_inlier_ratio is None or refine is None or \
+            _backend(refine, focal).name != "POSELIB":
+        return None
+    from bclfilter.robust.poselib import PoseLibBackend
+
+    t0 = time.perf_counter()
+    n = len(x1n)
+    est = PoseLibBackend(min_iters=config.clean_min_iters).estimate(
+        x1n, x2n, threshold, prob=prob, max_iters=iteration_bound("POSELIB", max_iters, config))
+    if not est.ok:
+        return None
+    model = refit(as_model(est), x1n, x2n, threshold, config)
+    refine_ms = _ms(t0)
+    t1 = time.perf_counter()
+    inliers = verify(model.E, x1n, x2n, threshold)
+    ratio = float(inliers.mean())
+    if ratio < config.clean_inlier_ratio or rejection(model.E, inliers, x1n, x2n,
+                                                      config.min_inliers) is not None:
+        return None
+    timings = {"network": 0.0, "refine": refine_ms, "verify": _ms(t1)}
+    selection = {"reason": f"clean input: PoseLib on all points has inlier ratio {ratio:.2f} "
+                           f">= {config.clean_inlier_ratio:g}; the network was skipped",
+                 "kept": "plain", "ms": refine_ms}
+    return PipelineResult(model.E, inliers, inliers.astype(np.float64), np.zeros(0, np.int64),
+                          np.arange(n, dtype=np.int64), "POSELIB", None, timings, R=model.R,
+                          t=model.t, selection=selection)
+
+
 def _model_device(model: BCLNet, device) -> torch.device:
     here = next(model.parameters()).device
     if device is None:
@@ -342,7 +382,12 @@ def estimate_normalized_batch(model: BCLNet | None, pairs: Sequence[tuple[np.nda
                                   max_iters=max_iters, focal=focals[i], backend=refine,
                                   config=config)
         else:
-            groups.setdefault(n, []).append(i)
+            short = clean_shortcut(*pairs[i], thresholds[i], refine, focals[i], prob,
+                                   max_iters, config) if priors[i] is None else None
+            if short is not None:
+                results[i] = short
+            else:
+                groups.setdefault(n, []).append(i)
     if groups:
         dev = _model_device(model, device)
         dtype = next(model.parameters()).dtype  # float32 normally; float64 for exact checks

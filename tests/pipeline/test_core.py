@@ -3,6 +3,7 @@ the fallbacks), the result's fields, argument checks."""
 
 import numpy as np
 import pytest
+import torch
 
 from bclfilter.geometry import essential_from_pose, essential_projection, rotation_error_deg
 from bclfilter.pipeline import (
@@ -141,3 +142,50 @@ def test_device_must_be_the_models(random_model):
     _, x1, x2, th, _ = normalized_pair(15)
     with pytest.raises(ValueError, match="the model is on cpu"):
         estimate_normalized(random_model, x1, x2, th, device="meta")
+
+
+class _NoForward(torch.nn.Module):
+    """A model whose forward must not run (the clean-input shortcut skips it)."""
+
+    def __init__(self, model):
+        super().__init__()
+        self.inner, self.config, self.calls = model, model.config, 0
+
+    def forward(self, x):
+        self.calls += 1
+        return self.inner(x)
+
+
+@pytest.mark.parametrize("ratio, expect_skip", [(0.95, True), (0.5, False)])
+def test_clean_shortcut_skips_the_network_only_on_clean_input(random_model, ratio,
+                                                                expect_skip):
+    p, x1, x2, th, f = normalized_pair(3, n=300, inlier_ratio=ratio)
+    model = _NoForward(random_model)
+    config = PipelineConfig(clean_inlier_ratio=0.8)
+    r = estimate_normalized(model, x1, x2, th, focal=f, config=config)
+    assert (model.calls == 0) == expect_skip
+    if expect_skip:
+        assert r.backend == "POSELIB" and r.selection["kept"] == "plain"
+        assert "clean input" in r.selection["reason"] and r.timings["network"] == 0.0
+        assert r.inliers.mean() >= 0.8 and len(r.kept) == 0
+        assert rotation_error_deg(r.R, p.R) < 1.0
+        np.testing.assert_array_equal(r.inliers, verify(r.E, x1, x2, th))
+    else:
+        assert r.backend == "BCLNET+POSELIB"
+
+
+def test_clean_shortcut_is_off_by_default_and_for_other_estimators(random_model):
+    p, x1, x2, th, f = normalized_pair(3, n=300, inlier_ratio=0.95)
+    for config, refine in ((PipelineConfig(), "POSELIB"),
+                           (PipelineConfig(clean_inlier_ratio=0.8), "USAC_MAGSAC"),
+                           (PipelineConfig(clean_inlier_ratio=0.8), None)):
+        model = _NoForward(random_model)
+        estimate_normalized(model, x1, x2, th, focal=f, refine=refine, config=config)
+        assert model.calls == 1
+
+
+@pytest.mark.parametrize("bad", [{"clean_inlier_ratio": 0.0}, {"clean_inlier_ratio": 1.5},
+                                 {"clean_inlier_ratio": True}, {"clean_min_iters": 0}])
+def test_clean_shortcut_settings_are_checked(bad):
+    with pytest.raises(ValueError, match="clean_"):
+        PipelineConfig(**bad)
