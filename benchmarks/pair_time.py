@@ -21,7 +21,8 @@ after one warm-up pair:
 ``--load`` runs each configuration beside: ``none``; ``busy`` (one pure-Python busy loop);
 ``bclfilter`` (a second process calling ``find_essential_bcl`` on one pair in a loop, with
 torch's default threads and the default policy). ``--policies`` are the network's thread
-policies compared (``PipelineConfig.threads``: ``auto``, or a fixed count). The table gives
+policies compared (``PipelineConfig.threads``: ``auto``, or a fixed count), ``--clean`` the
+clean-input shortcut settings (``PipelineConfig.clean_inlier_ratio``). The table gives
 medians in milliseconds, each as a multiple of USAC_MAGSAC's median in the same run, and
 the CPU model; compare only rows of one machine.
 """
@@ -122,6 +123,9 @@ def main(argv=None) -> int:
     ap.add_argument("--load", default="none", help=f"comma list of {list(_LOADS)}")
     ap.add_argument("--policies", default="auto",
                     help="comma list of network thread policies: auto, or an integer")
+    ap.add_argument("--clean", default="none",
+                    help="comma list of clean-input shortcut ratios (PipelineConfig."
+                         "clean_inlier_ratio): none, or a number such as 0.8")
     ap.add_argument("--threads", type=int, default=2, help="torch.set_num_threads first")
     ap.add_argument("--out", default=None, help="also write the markdown table here")
     args = ap.parse_args(argv)
@@ -137,7 +141,8 @@ def main(argv=None) -> int:
         if kind not in _LOADS:
             ap.error(f"--load: expected some of {list(_LOADS)}, got {kind!r}")
     policies = [p if p == "auto" else int(p) for p in args.policies.split(",")]
-    head = (["load", "policy", "N", "pairs", "magsac ms", "poselib ms", "default ms",
+    cleans = [None if c == "none" else float(c) for c in args.clean.split(",")]
+    head = (["load", "policy", "clean", "N", "pairs", "magsac ms", "poselib ms", "default ms",
              "default / magsac", "network-only ms"] + [f"{s} ms" for s in STAGES])
     lines = [f"CPU: {cpu_model()}, torch threads {args.threads}, "
              f"{os.cpu_count()} CPUs, torch {torch.__version__}, OpenCV {cv2.__version__}", "",
@@ -147,13 +152,13 @@ def main(argv=None) -> int:
     for kind in loads:
         proc = start_load(kind)
         try:
-            for policy in policies:
-                config = PipelineConfig(threads=policy)
+            for policy, clean in [(p, c) for p in policies for c in cleans]:
+                config = PipelineConfig(threads=policy, clean_inlier_ratio=clean)
                 for n in sizes:
                     rows = run_pairs(pairs[n], config)
                     med = {k: statistics.median(v) for k, v in rows.items() if v}
                     mean_n = np.mean([len(q.pts1) for q in pairs[n]])
-                    cells = [kind, str(policy), f"{mean_n:.0f}", str(len(pairs[n])),
+                    cells = [kind, str(policy), str(clean), f"{mean_n:.0f}", str(len(pairs[n])),
                              f"{med['magsac']:.1f}", f"{med['poselib']:.1f}",
                              f"{med['default']:.1f}", f"{med['default'] / med['magsac']:.1f}x",
                              f"{med['network']:.1f}"] + [f"{med[s]:.1f}" for s in STAGES]
