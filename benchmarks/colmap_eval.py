@@ -11,9 +11,11 @@ the camera-centre error after a least-squares similarity alignment of ALL regist
 the ground-truth centres ``-R^T t`` (``pycolmap.estimate_sim3d``; no RANSAC, so no image is left
 out of the error), in the ground truth's units (metres).
 
-Verifications: ``colmap``, ``bclfilter`` (one pass) and ``auto`` (the default of
-``reconstruct``: two passes without intrinsics). The table also gives the largest model's
-mean focal length over the true one and the wall time of the whole reconstruction.
+Verifications: ``colmap``, ``bclfilter`` (one pass), ``auto`` (the default of
+``reconstruct``), ``two-pass`` (COLMAP's pass estimates the intrinsics, then bclfilter's) and
+``two-pass-fixed`` (``two-pass`` whose second mapping keeps those intrinsics fixed). The
+table also gives the largest model's mean focal length over the true one and the wall time
+of the whole reconstruction.
 
 ``--calibration gt`` gives COLMAP the ground-truth intrinsics (shifted by +0.5 px to COLMAP's
 convention) as prior; ``--calibration none`` lets COLMAP guess (SIMPLE_RADIAL, focal
@@ -80,8 +82,14 @@ def run_scene(folder: Path, verification: str, calibration: str, work: Path, arg
               "camera_params": f"{K[0, 0]},{K[1, 1]},{K[0, 2] + 0.5},{K[1, 2] + 0.5}"}
     else:
         kw = {"camera_model": "SIMPLE_RADIAL", "single_camera": True}
+    if verification == "two-pass-fixed":  # the second mapping keeps the intrinsics fixed
+        from bclfilter.colmap.reconstruct import AutoConfig
+
+        kw["auto"] = AutoConfig(refine_intrinsics=False)
     t = time.perf_counter()
-    res = reconstruct(images, work / f"out_{verification}", verification=verification,
+    res = reconstruct(images, work / f"out_{verification}",
+                      verification="two-pass" if verification == "two-pass-fixed"
+                      else verification,
                       num_threads=args.threads, seed=args.seed, threshold=args.threshold,
                       progress=False, overwrite=True, **kw)
     total = time.perf_counter() - t
@@ -144,7 +152,8 @@ def main(argv=None) -> int:
     root = Path(args.root)
     work_root = Path(args.work) if args.work else Path(tempfile.mkdtemp(prefix="colmap_eval_"))
     rows = []
-    learned = {"bclfilter", "auto"} & set(args.verifications.split(","))
+    learned = {"bclfilter", "auto", "two-pass", "two-pass-fixed"} & set(
+        args.verifications.split(","))
     weights = weights_record() if learned else None
     for scene in args.scenes.split(","):
         for verification in args.verifications.split(","):

@@ -46,11 +46,13 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--single-camera", action="store_true", help="one camera for all images")
     r.add_argument("--matcher", choices=("exhaustive", "sequential"), default="exhaustive")
     r.add_argument("--overlap", type=int, default=10, help="sequential matcher's neighbours")
-    r.add_argument("--verification", choices=("auto", "bclfilter", "colmap"), default="auto",
+    r.add_argument("--verification", choices=("auto", "bclfilter", "two-pass", "colmap"),
+                   default="auto",
                    help="auto (default): bclfilter where every camera has a prior focal "
-                        "length, else two passes (COLMAP's verification and mapping estimate "
-                        "the intrinsics, then bclfilter verifies with them); bclfilter: one "
-                        "pass with COLMAP's focal guess; colmap: COLMAP's own")
+                        "length, else COLMAP's own; bclfilter: one pass, uncalibrated cameras "
+                        "with COLMAP's focal guess; two-pass: COLMAP's verification and "
+                        "mapping estimate the intrinsics, then bclfilter verifies with them; "
+                        "colmap: COLMAP's own")
     r.add_argument("--max-image-size", type=int, default=3200)
     r.add_argument("--max-num-features", type=int, default=8192)
     r.add_argument("--num-threads", type=int, default=-1, help="COLMAP's threads (-1: all)")
@@ -96,7 +98,8 @@ def main(argv: list[str]) -> int:
               for k, r in sorted(recs.items())]
     print(json.dumps({"database": str(res["database"]), "sparse": str(res["sparse"]),
                       "models": models, "verify": res["verify"],
-                      "verification": res["verification"], "intrinsics": res["intrinsics"],
+                      "verification": res["verification"], "note": res["note"],
+                      "intrinsics": res["intrinsics"],
                       "seconds": {k: round(v, 2) for k, v in res["seconds"].items()}},
                      indent=1))
     if not recs:

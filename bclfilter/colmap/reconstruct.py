@@ -13,14 +13,19 @@ the matcher instead. The output is a normal COLMAP project: ``OUT/database.db`` 
 ``OUT/sparse/0, 1, ...`` (``cameras.bin``, ``images.bin``, ``points3D.bin``), largest model first.
 
 ``verification="auto"`` (the default) is ``"bclfilter"`` when every camera has a prior focal
-length (given or from EXIF). Otherwise BCLNet would see coordinates skewed by COLMAP's focal
-guess (``1.2 * max(w, h)``, often 20-40 % off), so it runs two passes: COLMAP's verification
-and mapping first (``OUT/pass1/``), whose bundle adjustment estimates each camera's
-intrinsics; a camera registered in at least ``AutoConfig.min_images`` images with plausible
-parameters gets them as its prior in the database, bclfilter verifies every pair of two such
-cameras again, and the mapper runs a second time. A camera that fails the test keeps
-COLMAP's verification for its pairs; ``result["intrinsics"]`` (and ``OUT/intrinsics.json``)
-says, camera by camera, which happened and why. ``docs/sfm.md`` has the measurements.
+length (given or from EXIF), and COLMAP's own verification otherwise: without intrinsics
+BCLNet sees coordinates skewed by COLMAP's focal guess (``1.2 * max(w, h)``, often 20-40 %
+off), and no way of estimating them first has yet made bclfilter's verification as accurate
+as COLMAP's on every validation scene (``docs/sfm.md``); ``result["note"]`` says which ran.
+
+``verification="two-pass"`` is the best of those ways: COLMAP's verification and mapping
+first (``OUT/pass1/``), whose bundle adjustment estimates each camera's intrinsics; a camera
+registered in at least ``AutoConfig.min_images`` images with plausible parameters gets them
+as its prior in the database, bclfilter verifies every pair of two such cameras again (a
+pair it rejects that COLMAP had accepted keeps COLMAP's row), and the mapper runs a second
+time. A camera that fails the test keeps COLMAP's verification for its pairs;
+``result["intrinsics"]`` (and ``OUT/intrinsics.json``) says, camera by camera, which happened
+and why.
 """
 
 from __future__ import annotations
@@ -38,12 +43,12 @@ from bclfilter.colmap.verify import verify_database
 __all__ = ["AutoConfig", "MATCHERS", "VERIFICATIONS", "reconstruct"]
 
 MATCHERS = ("exhaustive", "sequential")
-VERIFICATIONS = ("auto", "bclfilter", "colmap")
+VERIFICATIONS = ("auto", "bclfilter", "two-pass", "colmap")
 
 
 @dataclass(frozen=True)
 class AutoConfig:
-    """When ``verification="auto"`` trusts the intrinsics of its first (COLMAP) pass.
+    """When ``verification="two-pass"`` trusts the intrinsics of its first (COLMAP) pass.
 
     A camera's bundle-adjusted parameters become its prior when it is registered in at least
     ``min_images`` images of the first pass's largest model and its focal length lies within
@@ -55,6 +60,13 @@ class AutoConfig:
     min_focal_ratio: float = 0.1
     max_focal_ratio: float = 10.0
     max_extra_param: float = 1.0
+    #: A pair that COLMAP's first-pass verification accepted and bclfilter's leaves
+    #: DEGENERATE keeps COLMAP's row: wide-baseline pairs with few inliers tie the model
+    #: together, and losing them costs more than their outliers do.
+    keep_colmap_pairs: bool = True
+    #: The second mapping refines the adopted intrinsics again in its bundle adjustments
+    #: (``False``: they stay fixed at the first pass's values).
+    refine_intrinsics: bool = True
 
 
 def reconstruct(image_dir: str | os.PathLike, out_dir: str | os.PathLike, *,
@@ -81,19 +93,21 @@ def reconstruct(image_dir: str | os.PathLike, out_dir: str | os.PathLike, *,
         single_camera: one camera shared by all images (``CameraMode.SINGLE``).
         matcher: ``"exhaustive"`` or ``"sequential"`` (``overlap`` neighbours per image).
         verification: ``"auto"`` (module docstring), ``"bclfilter"`` (one pass; uncalibrated
-            cameras with COLMAP's focal guess) or ``"colmap"`` (COLMAP's own, for comparison).
+            cameras with COLMAP's focal guess), ``"two-pass"`` (module docstring) or
+            ``"colmap"`` (COLMAP's own, for comparison).
         max_image_size, max_num_features: SIFT extraction.
         min_inliers, threshold, workers, ray_address, weights, threads: of
             ``verify_database``.
         num_threads: COLMAP's threads (-1: all). seed: COLMAP's random seed.
         progress: progress bar of the verification.
-        auto: the trust test of ``verification="auto"``'s first-pass intrinsics.
+        auto: the trust test of ``verification="two-pass"``'s first-pass intrinsics.
 
     Returns:
         ``{"reconstructions": {k: pycolmap.Reconstruction}, "database": Path, "sparse": Path,
         "verify": summary or None, "verification": what ran (``"bclfilter"``, ``"colmap"`` or
         ``"two-pass"``), "intrinsics": per camera id ``{"source", "reason", "params",
-        "registered_images"}`` for ``"auto"`` with uncalibrated cameras (else ``None``),
+        "registered_images"}`` for ``"two-pass"`` (else ``None``), "note": why ``"auto"`` chose
+        what it did (else ``None``),
         "seconds": {"extract", "match", "verify", "map"}`` (two-pass: also ``"pass1_map"``)}``.
     """
     pycolmap = require_pycolmap()
@@ -138,9 +152,13 @@ def reconstruct(image_dir: str | os.PathLike, out_dir: str | os.PathLike, *,
 
     with pycolmap.Database.open(str(db_path)) as db:
         calibrated = all(c.has_prior_focal_length for c in db.read_all_cameras())
-    ran = verification
+    ran, note = verification, None
     if verification == "auto":
-        ran = "bclfilter" if calibrated else "two-pass"
+        ran = "bclfilter" if calibrated else "colmap"
+        note = ("every camera has a prior focal length: bclfilter's verification" if calibrated
+                else "a camera has no prior focal length: COLMAP's own verification (give "
+                     "the intrinsics, e.g. --camera-params, for bclfilter's; or try "
+                     "--verification two-pass)")
 
     t = time.perf_counter()
     matching = pycolmap.FeatureMatchingOptions()
@@ -159,11 +177,15 @@ def reconstruct(image_dir: str | os.PathLike, out_dir: str | os.PathLike, *,
                                   verification_options=geometry, device=pycolmap.Device.cpu)
     seconds["match"] = time.perf_counter() - t
 
-    def mapping_pass(into: Path) -> dict:
+    def mapping_pass(into: Path, refine_intrinsics: bool = True) -> dict:
         mapping = pycolmap.IncrementalPipelineOptions()
         mapping.num_threads = num_threads
         mapping.random_seed = seed
         mapping.min_num_matches = min_inliers
+        if not refine_intrinsics:
+            mapping.ba_refine_focal_length = False
+            mapping.ba_refine_principal_point = False
+            mapping.ba_refine_extra_params = False
         return dict(pycolmap.incremental_mapping(db_path, image_dir, into, options=mapping))
 
     verify = dict(min_inliers=min_inliers, workers=workers, ray_address=ray_address,
@@ -186,14 +208,19 @@ def reconstruct(image_dir: str | os.PathLike, out_dir: str | os.PathLike, *,
                                                       if v["source"] == "pass1"})
         t = time.perf_counter()
         if pairs:
+            with pycolmap.Database.open(str(db_path)) as db:
+                first_rows = dict(zip(*db.read_two_view_geometries()))
             summary = verify_database(db_path, pairs=pairs, **verify)
+            if auto.keep_colmap_pairs:
+                summary["kept_colmap"] = _keep_colmap_pairs(pycolmap, db_path, first_rows,
+                                                            min_inliers)
     seconds["verify"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    recs = mapping_pass(sparse)
+    recs = mapping_pass(sparse, refine_intrinsics=ran != "two-pass" or auto.refine_intrinsics)
     seconds["map"] = time.perf_counter() - t
     return {"reconstructions": recs, "database": db_path, "sparse": sparse,
-            "verify": summary, "verification": ran, "intrinsics": intrinsics,
+            "verify": summary, "verification": ran, "intrinsics": intrinsics, "note": note,
             "seconds": seconds}
 
 
@@ -227,6 +254,23 @@ def _adopt_intrinsics(pycolmap, db_path: Path, models: dict, auto: AutoConfig) -
                                  reason=f"bundle adjustment of {seen} registered images")
             out[cid] = entry
     return out
+
+
+def _keep_colmap_pairs(pycolmap, db_path: Path, first_rows: dict, min_inliers: int) -> int:
+    """Write COLMAP's first-pass row back for each pair bclfilter made DEGENERATE and COLMAP
+    had accepted with at least ``min_inliers`` inliers; returns how many."""
+    degenerate = pycolmap.TwoViewGeometryConfiguration.DEGENERATE
+    kept = 0
+    with pycolmap.Database.open(str(db_path)) as db:
+        # (read_two_view_geometries leaves out rows without inlier matches: read pair by pair)
+        for pid, old in first_rows.items():
+            if old.config == degenerate or len(old.inlier_matches) < min_inliers:
+                continue
+            i1, i2 = (int(v) for v in pycolmap.pair_id_to_image_pair(int(pid)))
+            if db.read_two_view_geometry(i1, i2).config == degenerate:
+                db.update_two_view_geometry(i1, i2, old)
+                kept += 1
+    return kept
 
 
 def _pairs_of_cameras(pycolmap, db_path: Path, cameras: set) -> list[tuple[str, str]]:

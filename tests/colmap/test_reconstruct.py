@@ -94,10 +94,18 @@ def _gt_focal(scene: str) -> float:
     return float(np.asarray(next(iter(cams.values()))["K"])[0, 0])
 
 
-def test_auto_without_intrinsics_runs_two_passes_and_adopts_the_focal(tmp_path):
+def test_auto_without_intrinsics_is_colmaps_verification_and_says_so(tmp_path):
+    res = reconstruct(_four_images(tmp_path), tmp_path / "out", single_camera=True,
+                      max_num_features=1024, num_threads=1, threads=1, progress=False)
+    assert res["verification"] == "colmap" and res["verify"] is None
+    assert "no prior focal length" in res["note"] and "two-pass" in res["note"]
+    assert len(read_rows(tmp_path / "out" / "database.db")) == 6
+
+
+def test_two_pass_adopts_the_first_pass_focal(tmp_path):
     out = tmp_path / "out"
     res = reconstruct(_four_images(tmp_path), out, single_camera=True, max_num_features=1024,
-                      num_threads=1, threads=1, progress=False)
+                      num_threads=1, threads=1, progress=False, verification="two-pass")
     assert res["verification"] == "two-pass"
     (cid, entry), = res["intrinsics"].items()
     assert entry["source"] == "pass1" and entry["registered_images"] == 4
@@ -113,12 +121,12 @@ def test_auto_without_intrinsics_runs_two_passes_and_adopts_the_focal(tmp_path):
     assert rec.num_reg_images() == 4
 
 
-def test_auto_keeps_colmaps_verification_for_a_camera_it_cannot_trust(tmp_path):
+def test_two_pass_keeps_colmaps_verification_for_a_camera_it_cannot_trust(tmp_path):
     from bclfilter.colmap.reconstruct import AutoConfig
 
     res = reconstruct(_four_images(tmp_path), tmp_path / "out", single_camera=True,
                       max_num_features=1024, num_threads=1, threads=1, progress=False,
-                      auto=AutoConfig(min_images=5))
+                      verification="two-pass", auto=AutoConfig(min_images=5))
     (cid, entry), = res["intrinsics"].items()
     assert entry["source"] == "colmap" and entry["guess"]
     assert "fewer than 5" in entry["reason"]
@@ -131,4 +139,37 @@ def test_auto_with_intrinsics_is_one_bclfilter_pass(tmp_path):
                       camera_params=pinhole_params("fountain-P11"), single_camera=True,
                       max_num_features=1024, num_threads=1, threads=1, progress=False)
     assert res["verification"] == "bclfilter" and res["intrinsics"] is None
+    assert "every camera has a prior focal length" in res["note"]
     assert res["verify"]["calibrated"] == 6 and "pass1_map" not in res["seconds"]
+
+
+@pytest.mark.parametrize("keep", [True, False])
+def test_two_pass_keeps_colmaps_row_where_bclfilter_rejects_a_pair(tmp_path, monkeypatch,
+                                                                   keep):
+    import importlib
+
+    rc = importlib.import_module("bclfilter.colmap.reconstruct")  # the module, not the function
+
+    def reject_all(db_path, pairs=None, **_):
+        """A verification that finds every pair DEGENERATE."""
+        with pycolmap.Database.open(str(db_path)) as db:
+            for pid in list(db.read_two_view_geometries()[0]):
+                g = pycolmap.TwoViewGeometry()
+                g.config = pycolmap.TwoViewGeometryConfiguration.DEGENERATE
+                db.update_two_view_geometry(*pycolmap.pair_id_to_image_pair(int(pid)), g)
+        return {"verified": len(pairs), "degenerate": len(pairs)}
+
+    monkeypatch.setattr(rc, "verify_database", reject_all)
+    res = rc.reconstruct(_four_images(tmp_path), tmp_path / "out", single_camera=True,
+                         max_num_features=1024, num_threads=1, threads=1, progress=False,
+                         verification="two-pass", auto=rc.AutoConfig(keep_colmap_pairs=keep))
+    with pycolmap.Database.open(str(tmp_path / "out" / "database.db")) as db:
+        configs = [db.read_two_view_geometry(i, j).config
+                   for i in range(1, 5) for j in range(i + 1, 5)]
+    degenerate = configs.count(pycolmap.TwoViewGeometryConfiguration.DEGENERATE)
+    if keep:  # COLMAP accepted all 6 pairs in the first pass: all its rows come back
+        assert res["verify"]["kept_colmap"] == 6 and degenerate == 0
+        assert max(r.num_reg_images() for r in res["reconstructions"].values()) == 4
+    else:
+        assert "kept_colmap" not in res["verify"] and degenerate == 6
+        assert not res["reconstructions"]
