@@ -87,6 +87,8 @@ METHODS: dict[str, MethodSpec] = {
                    "POSELIB", True),
         MethodSpec("default+clean", "bclfilter default, clean-input shortcut at 0.8",
                    "POSELIB", True, (("clean_inlier_ratio", 0.8),)),
+        MethodSpec("poselib+order", "PoseLib, sampling in the matcher's confidence order",
+                   "POSELIB", False),
         MethodSpec("adalam+poselib", "AdaLAM + PoseLib", "POSELIB", False),
         MethodSpec("adalam+magsac", "AdaLAM + USAC_MAGSAC", "USAC_MAGSAC", False),
     )
@@ -94,7 +96,7 @@ METHODS: dict[str, MethodSpec] = {
 #: Methods that need keypoint frames and match scores (``images:`` suites).
 FRAME_METHODS = ("default+kp", "adalam+poselib", "adalam+magsac")
 #: Variants of the default path measured on request only.
-VARIANT_METHODS = ("default+clean",)
+VARIANT_METHODS = ("default+clean", "poselib+order")
 DEFAULT_METHODS = tuple(m for m in METHODS if m not in FRAME_METHODS + VARIANT_METHODS)
 
 
@@ -164,8 +166,11 @@ class _Runner:
             sel = np.arange(len(x))
             if self.spec.key.startswith("adalam"):
                 sel = np.flatnonzero(_frame_prior(pair))
+            order = None
+            if self.spec.key == "poselib+order":  # best first: Lowe ratio / 1 - LightGlue score
+                order = np.argsort(_matcher_ratios(pair), kind="stable")
             est = backend.estimate(x[sel, :2], x[sel, 2:], th, prob=self.prob,
-                                   max_iters=self.max_iters)
+                                   max_iters=self.max_iters, order=order)
             if not est.ok:
                 return _failure(est.error, len(x), gt, (time.perf_counter() - t0) * 1e3)
             inliers = np.zeros(len(x), bool)
@@ -237,6 +242,16 @@ class _Runner:
         return {"err_R": float(err_R), "err_t": float(err_t), "precision": p, "recall": r,
                 "f1": f, "ms": ms, "failed": False, "error": None, "fallback": None,
                 "num_inliers": int(pred.sum())}
+
+
+def _matcher_ratios(pair) -> np.ndarray:
+    """``(N,)`` the matcher's doubt per match, lower is better (Lowe's ratio; one minus
+    LightGlue's score), from a pair that records it (``images:`` and HDF5 suites)."""
+    ratios = getattr(pair, "ratios", None)
+    if ratios is None or len(ratios) != len(pair.xs):
+        raise ValueError("this method needs the matcher's per-match ratios or scores (an "
+                         "images: or h5: suite); the pair has coordinates only")
+    return np.asarray(ratios, np.float64)
 
 
 def _frame_prior(pair) -> np.ndarray:
