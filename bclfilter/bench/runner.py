@@ -87,6 +87,8 @@ METHODS: dict[str, MethodSpec] = {
                    "POSELIB", True),
         MethodSpec("default+clean", "bclfilter default, clean-input shortcut at 0.8",
                    "POSELIB", True, (("clean_inlier_ratio", 0.8),)),
+        MethodSpec("default+clean0.6", "bclfilter default, clean-input shortcut at 0.6",
+                   "POSELIB", True, (("clean_inlier_ratio", 0.6),)),
         MethodSpec("poselib+order", "PoseLib, sampling in the matcher's confidence order",
                    "POSELIB", False),
         MethodSpec("adalam+poselib", "AdaLAM + PoseLib", "POSELIB", False),
@@ -96,7 +98,7 @@ METHODS: dict[str, MethodSpec] = {
 #: Methods that need keypoint frames and match scores (``images:`` suites).
 FRAME_METHODS = ("default+kp", "adalam+poselib", "adalam+magsac")
 #: Variants of the default path measured on request only.
-VARIANT_METHODS = ("default+clean", "poselib+order")
+VARIANT_METHODS = ("default+clean", "default+clean0.6", "poselib+order")
 DEFAULT_METHODS = tuple(m for m in METHODS if m not in FRAME_METHODS + VARIANT_METHODS)
 
 

@@ -62,6 +62,9 @@ class PipelineConfig:
     #: ``None`` turns it off.
     clean_inlier_ratio: float | None = None
     clean_min_iters: int = 50
+    #: ... and at most ``clean_max_iters``: 17 iterations find an 80 %-inlier model with
+    #: probability 0.999, so on a set that is not clean the attempt stays cheap.
+    clean_max_iters: int = 100
     #: torch threads of the network's forward on CPU (``bclfilter.threads``): ``"auto"``
     #: (the caller's ``torch.get_num_threads()``, capped by the cores other processes leave
     #: free when it starts), an integer >= 1, or ``None`` (torch's count as it is).
@@ -84,10 +87,10 @@ class PipelineConfig:
                               or not 0 < c <= 1):
             raise ValueError(f"PipelineConfig.clean_inlier_ratio must be a number in (0, 1] or "
                              f"None, got {c!r}")
-        if isinstance(self.clean_min_iters, bool) or not isinstance(self.clean_min_iters, int) \
-                or self.clean_min_iters < 1:
-            raise ValueError(f"PipelineConfig.clean_min_iters must be an integer >= 1, got "
-                             f"{self.clean_min_iters!r}")
+        for name in ("clean_min_iters", "clean_max_iters"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"PipelineConfig.{name} must be an integer >= 1, got {v!r}")
         t = self.threads
         if not (t is None or t == "auto" or (isinstance(t, int) and not isinstance(t, bool)
                                              and t >= 1)):

@@ -259,10 +259,10 @@ def clean_shortcut(x1n, x2n, threshold, refine, focal, prob, max_iters,
                    config: PipelineConfig) -> PipelineResult | None:
     """The default path's answer without the network where the input is already clean.
 
-    PoseLib runs on all points, allowed to stop after ``config.clean_min_iters`` iterations
-    (its dynamic bound ends a clean set's run after tens); if its model, refitted, has an
-    inlier ratio of at least ``config.clean_inlier_ratio``, any ranking the network could
-    give would lead PoseLib to the same model, so that model is returned. ``None`` when the
+    PoseLib runs on all points for ``config.clean_min_iters`` to ``config.clean_max_iters``
+    iterations (its dynamic bound ends a clean set's run after tens). If its model, refitted,
+    has an inlier ratio of at least ``config.clean_inlier_ratio``, any ranking the network
+    could give would lead PoseLib to the same model, so that model is returned. ``None`` when the
     shortcut does not apply (off, another estimator, or too few inliers).
     """
     if config.clean_inlier_ratio is None or refine is None or \
@@ -273,7 +273,7 @@ def clean_shortcut(x1n, x2n, threshold, refine, focal, prob, max_iters,
     t0 = time.perf_counter()
     n = len(x1n)
     est = PoseLibBackend(min_iters=config.clean_min_iters).estimate(
-        x1n, x2n, threshold, prob=prob, max_iters=iteration_bound("POSELIB", max_iters, config))
+        x1n, x2n, threshold, prob=prob, max_iters=config.clean_max_iters)
     if not est.ok:
         return None
     model = refit(as_model(est), x1n, x2n, threshold, config)
