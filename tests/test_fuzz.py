@@ -529,7 +529,8 @@ def cli_flags(flags):
             else [flag, value]
     p1, p2, *_ = make_scene(0, 60, 0.3)
     mp = pytest.MonkeyPatch()
-    mp.setattr(cli, "_sift_matches", lambda *a: (p1, p2, np.c_[np.arange(60), np.arange(60)]))
+    mp.setattr(cli, "_feature_matches", lambda *a: (p1, p2, np.c_[np.arange(60), np.arange(60)],
+                                                    np.ones(60, np.float32)))
     err = io.StringIO()
     mp.setattr("sys.stderr", err)
     mp.setattr("sys.stdout", io.StringIO())
