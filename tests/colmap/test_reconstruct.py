@@ -102,6 +102,7 @@ def test_auto_without_intrinsics_is_colmaps_verification_and_says_so(tmp_path):
     assert len(read_rows(tmp_path / "out" / "database.db")) == 6
 
 
+@pytest.mark.slow
 def test_two_pass_adopts_the_first_pass_focal(tmp_path):
     out = tmp_path / "out"
     res = reconstruct(_four_images(tmp_path), out, single_camera=True, max_num_features=1024,
@@ -121,6 +122,7 @@ def test_two_pass_adopts_the_first_pass_focal(tmp_path):
     assert rec.num_reg_images() == 4
 
 
+@pytest.mark.slow
 def test_two_pass_keeps_colmaps_verification_for_a_camera_it_cannot_trust(tmp_path):
     from bclfilter.colmap.reconstruct import AutoConfig
 
@@ -143,6 +145,7 @@ def test_auto_with_intrinsics_is_one_bclfilter_pass(tmp_path):
     assert res["verify"]["calibrated"] == 6 and "pass1_map" not in res["seconds"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("keep", [True, False])
 def test_two_pass_keeps_colmaps_row_where_bclfilter_rejects_a_pair(tmp_path, monkeypatch,
                                                                    keep):
