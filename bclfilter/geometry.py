@@ -23,6 +23,8 @@ from kornia.geometry.conversions import convert_points_to_homogeneous
 from kornia.geometry.epipolar import cross_product_matrix, sampson_epipolar_distance
 
 __all__ = [
+    "bougnoux_focals",
+    "equal_singular_value_cost",
     "essential_from_pose",
     "essential_projection",
     "normalize_correspondences",
@@ -536,3 +538,77 @@ def virtual_correspondences(E: np.ndarray, step: float = 0.1) -> np.ndarray:
     pts = np.stack([xx.ravel(), yy.ravel()], axis=-1)[None]  # (1, M, 2), as correctMatches wants
     p1, p2 = cv2.correctMatches(np.ascontiguousarray(E, dtype=np.float64), pts, pts.copy())
     return np.concatenate([p1[0], p2[0]], axis=-1).astype(np.float32)
+
+
+def bougnoux_focals(F: np.ndarray, pp1, pp2) -> tuple[float, float]:
+    """Both cameras' focal lengths from a fundamental matrix, by Bougnoux's formula.
+
+    With square pixels, no skew and known principal points, ``F`` fixes the two focal lengths
+    in closed form (Bougnoux 1998; Hartley & Zisserman, 2nd ed., sec. 19.4). OpenCV and kornia
+    have no such function. The formula is unstable near degenerate motions (principal axes
+    that meet, pure forward motion), where ``f^2`` can come out negative: such a focal is
+    ``nan``, so that a caller pools the pairs that do give one.
+
+    Args:
+        F: ``(3, 3)`` fundamental matrix in pixels, ``x2^T F x1 = 0``.
+        pp1, pp2: ``(2,)`` principal points of the two images, in pixels.
+
+    Returns:
+        ``(f1, f2)`` in pixels, ``nan`` where the squared focal is not positive or not finite.
+    """
+    F = np.asarray(F, dtype=np.float64)
+    if F.shape != (3, 3):
+        raise ValueError(_shape_msg("F", "(3, 3)", F.shape))
+    pts = []
+    for name, p in (("pp1", pp1), ("pp2", pp2)):
+        p = np.asarray(p, dtype=np.float64).reshape(-1)
+        if p.shape != (2,):
+            raise ValueError(_shape_msg(name, "(2,)", p.shape))
+        pts.append(np.append(p, 1.0))
+    flat = np.diag([1.0, 1.0, 0.0])
+
+    def squared(F, p, q):
+        # camera 1's focal: p its principal point, q the other's, e the epipole in image 2
+        e = np.linalg.svd(F.T)[2][-1]
+        ex = np.array([[0.0, -e[2], e[1]], [e[2], 0.0, -e[0]], [-e[1], e[0], 0.0]])
+        num = q @ ex @ flat @ F @ np.outer(p, p) @ F.T @ q
+        den = q @ ex @ flat @ F @ flat @ F.T @ q
+        return -num / den if den != 0 else np.nan
+
+    f = []
+    for f2 in (squared(F, pts[0], pts[1]), squared(F.T, pts[1], pts[0])):
+        f.append(float(np.sqrt(f2)) if np.isfinite(f2) and f2 > 0 else float("nan"))
+    return f[0], f[1]
+
+
+def equal_singular_value_cost(F: np.ndarray, focals, pp1, pp2) -> np.ndarray:
+    """How far ``K2^T F K1`` is from an essential matrix, for candidate shared focal lengths.
+
+    An essential matrix has two equal singular values; with ``K = [[f, 0, cx], [0, f, cy],
+    [0, 0, 1]]`` for both images, ``(s1 - s2) / (s1 + s2)`` of ``K2^T F K1`` is zero at the
+    true focal (Mendonca & Cipolla 1999). Summed over pairs it is a robust 1-D criterion for a
+    camera's focal length where single pairs are degenerate for Bougnoux's formula.
+
+    Args:
+        F: ``(3, 3)`` fundamental matrix in pixels.
+        focals: ``(M,)`` candidate focal lengths in pixels.
+        pp1, pp2: ``(2,)`` principal points in pixels.
+
+    Returns:
+        ``(M,)`` costs in ``[0, 1]``.
+    """
+    F = np.asarray(F, dtype=np.float64)
+    if F.shape != (3, 3):
+        raise ValueError(_shape_msg("F", "(3, 3)", F.shape))
+    f = np.asarray(focals, dtype=np.float64).reshape(-1)
+    K = np.zeros((len(f), 2, 3, 3))
+    for i, p in enumerate((pp1, pp2)):
+        p = np.asarray(p, dtype=np.float64).reshape(-1)
+        if p.shape != (2,):
+            raise ValueError(_shape_msg(f"pp{i + 1}", "(2,)", p.shape))
+        K[:, i, 0, 0] = K[:, i, 1, 1] = f
+        K[:, i, :2, 2] = p
+        K[:, i, 2, 2] = 1.0
+    E = np.swapaxes(K[:, 1], 1, 2) @ F @ K[:, 0]
+    s = np.linalg.svd(E, compute_uv=False)
+    return (s[:, 0] - s[:, 1]) / np.maximum(s[:, 0] + s[:, 1], 1e-300)

@@ -81,7 +81,7 @@ def run_scene(folder: Path, verification: str, calibration: str, work: Path, arg
         kw = {"camera_model": "PINHOLE", "single_camera": True,
               "camera_params": f"{K[0, 0]},{K[1, 1]},{K[0, 2] + 0.5},{K[1, 2] + 0.5}"}
     else:
-        kw = {"camera_model": "SIMPLE_RADIAL", "single_camera": True}
+        kw = {"camera_model": args.camera_model, "single_camera": True}
     if verification == "two-pass-fixed":  # the second mapping keeps the intrinsics fixed
         from bclfilter.colmap.reconstruct import AutoConfig
 
@@ -142,6 +142,8 @@ def main(argv=None) -> int:
     p.add_argument("--scenes", default="fountain-P11,Herz-Jesus-P8,entry-P10")
     p.add_argument("--verifications", default="colmap,bclfilter")
     p.add_argument("--calibration", choices=("gt", "none"), default="gt")
+    p.add_argument("--camera-model", default="SIMPLE_RADIAL",
+                   help="COLMAP's model for --calibration none")
     p.add_argument("--threshold", type=float, default=1.0, help="bclfilter's, pixels")
     p.add_argument("--threads", type=int, default=1, help="COLMAP threads")
     p.add_argument("--seed", type=int, default=0)
@@ -152,7 +154,7 @@ def main(argv=None) -> int:
     root = Path(args.root)
     work_root = Path(args.work) if args.work else Path(tempfile.mkdtemp(prefix="colmap_eval_"))
     rows = []
-    learned = {"bclfilter", "auto", "two-pass", "two-pass-fixed"} & set(
+    learned = {"bclfilter", "auto", "two-pass", "two-pass-fixed", "bougnoux"} & set(
         args.verifications.split(","))
     weights = weights_record() if learned else None
     for scene in args.scenes.split(","):

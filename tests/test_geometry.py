@@ -534,3 +534,48 @@ def test_reweighted_eight_point_is_differentiable():
     E = reweighted_eight_point(x, w, (1e-4, 1e-5), conditioned=True)
     (E[0, 0, 1] * E[0, 1, 0]).backward()
     assert w.grad is not None and torch.isfinite(w.grad).all() and w.grad.abs().sum() > 0
+
+
+def _fundamental(K1, K2, R, t):
+    tx = np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
+    return np.linalg.inv(K2).T @ tx @ R @ np.linalg.inv(K1)
+
+
+def test_bougnoux_recovers_two_different_focal_lengths():
+    from bclfilter.geometry import bougnoux_focals
+    rng = np.random.default_rng(3)
+    R = cv2.Rodrigues(rng.normal(size=3) * 0.2)[0]
+    t = rng.normal(size=3)
+    K1 = np.array([[900.0, 0, 320], [0, 900, 240], [0, 0, 1]])
+    K2 = np.array([[1300.0, 0, 330], [0, 1300, 250], [0, 0, 1]])
+    F = _fundamental(K1, K2, R, t) * 7.0                  # any scale of F
+    f1, f2 = bougnoux_focals(F, (320, 240), (330, 250))
+    assert f1 == pytest.approx(900.0, rel=1e-6) and f2 == pytest.approx(1300.0, rel=1e-6)
+    # a wrong principal point moves the answer: the formula uses it
+    g1, _ = bougnoux_focals(F, (300, 240), (330, 250))
+    assert abs(g1 - 900.0) > 1.0
+
+
+def test_bougnoux_is_nan_where_the_squared_focal_is_negative():
+    from bclfilter.geometry import bougnoux_focals
+    # principal axes that meet (rotation about the baseline's normal through both centres)
+    # make the formula 0/0 or negative; an arbitrary F of the wrong kind gives no focal
+    F = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])   # pure x-translation
+    f1, f2 = bougnoux_focals(F, (0, 0), (0, 0))
+    assert np.isnan(f1) and np.isnan(f2)
+    with pytest.raises(ValueError, match=r"F.*\(3, 3\)"):
+        bougnoux_focals(np.eye(2), (0, 0), (0, 0))
+    with pytest.raises(ValueError, match=r"pp1.*\(2,\)"):
+        bougnoux_focals(np.eye(3), (0, 0, 1), (0, 0))
+
+
+def test_equal_singular_value_cost_is_zero_at_the_true_focal():
+    from bclfilter.geometry import equal_singular_value_cost
+    rng = np.random.default_rng(4)
+    K = np.array([[800.0, 0, 320], [0, 800, 240], [0, 0, 1]])
+    F = _fundamental(K, K, cv2.Rodrigues(rng.normal(size=3) * 0.3)[0], rng.normal(size=3))
+    grid = np.linspace(400, 1600, 121)                    # 10 px steps, 800 on the grid
+    cost = equal_singular_value_cost(F, grid, (320, 240), (320, 240))
+    assert cost.shape == (121,)
+    assert grid[cost.argmin()] == pytest.approx(800.0)
+    assert cost.min() < 1e-9 and cost.max() > 1e-2

@@ -7,6 +7,7 @@ import json
 import sys
 
 from bclfilter.colmap._deps import MissingExtraError
+from bclfilter.colmap.reconstruct import VERIFICATIONS
 
 
 def _verify_flags(p: argparse.ArgumentParser) -> None:
@@ -46,12 +47,14 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--single-camera", action="store_true", help="one camera for all images")
     r.add_argument("--matcher", choices=("exhaustive", "sequential"), default="exhaustive")
     r.add_argument("--overlap", type=int, default=10, help="sequential matcher's neighbours")
-    r.add_argument("--verification", choices=("auto", "bclfilter", "two-pass", "colmap"),
+    r.add_argument("--verification", choices=VERIFICATIONS,
                    default="auto",
                    help="auto (default): bclfilter where every camera has a prior focal "
                         "length, else COLMAP's own; bclfilter: one pass, uncalibrated cameras "
                         "with COLMAP's focal guess; two-pass: COLMAP's verification and "
                         "mapping estimate the intrinsics, then bclfilter verifies with them; "
+                        "bougnoux: focal lengths pooled from the raw matches' fundamental "
+                        "matrices, then bclfilter verifies with them (one mapping); "
                         "colmap: COLMAP's own")
     r.add_argument("--max-image-size", type=int, default=3200)
     r.add_argument("--max-num-features", type=int, default=8192)

@@ -26,6 +26,12 @@ pair it rejects that COLMAP had accepted keeps COLMAP's row), and the mapper run
 time. A camera that fails the test keeps COLMAP's verification for its pairs;
 ``result["intrinsics"]`` (and ``OUT/intrinsics.json``) says, camera by camera, which happened
 and why.
+
+``verification="bougnoux"`` needs no first mapping: COLMAP verifies every pair, then each
+camera's focal length is pooled from the raw matches' fundamental matrices
+(``bclfilter.colmap.intrinsics``); a camera whose estimate is trusted gets it as its prior,
+bclfilter verifies the pairs of two such cameras again, and the mapper runs once. An
+untrusted camera keeps COLMAP's guess and rows (``result["intrinsics"]`` says why).
 """
 
 from __future__ import annotations
@@ -37,13 +43,16 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from bclfilter.colmap._deps import require_pycolmap
+from bclfilter.colmap.intrinsics import FocalConfig, estimate_focals
 from bclfilter.colmap.verify import verify_database
 
 __all__ = ["AutoConfig", "MATCHERS", "VERIFICATIONS", "reconstruct"]
 
 MATCHERS = ("exhaustive", "sequential")
-VERIFICATIONS = ("auto", "bclfilter", "two-pass", "colmap")
+VERIFICATIONS = ("auto", "bclfilter", "two-pass", "bougnoux", "colmap")
 
 
 @dataclass(frozen=True)
@@ -77,7 +86,7 @@ def reconstruct(image_dir: str | os.PathLike, out_dir: str | os.PathLike, *,
                 threshold: float = 1.0, workers: int = 0, ray_address: str | None = None,
                 weights=None, threads: int | None = None, num_threads: int = -1,
                 seed: int = 0, overwrite: bool = False, progress: bool = True,
-                auto: AutoConfig = AutoConfig()) -> dict:
+                auto: AutoConfig = AutoConfig(), focal: FocalConfig = FocalConfig()) -> dict:
     """Reconstruct cameras and points from the photos in ``image_dir`` into ``out_dir``.
 
     Args:
@@ -93,20 +102,22 @@ def reconstruct(image_dir: str | os.PathLike, out_dir: str | os.PathLike, *,
         single_camera: one camera shared by all images (``CameraMode.SINGLE``).
         matcher: ``"exhaustive"`` or ``"sequential"`` (``overlap`` neighbours per image).
         verification: ``"auto"`` (module docstring), ``"bclfilter"`` (one pass; uncalibrated
-            cameras with COLMAP's focal guess), ``"two-pass"`` (module docstring) or
-            ``"colmap"`` (COLMAP's own, for comparison).
+            cameras with COLMAP's focal guess), ``"two-pass"``, ``"bougnoux"`` (module
+            docstring) or ``"colmap"`` (COLMAP's own, for comparison).
         max_image_size, max_num_features: SIFT extraction.
         min_inliers, threshold, workers, ray_address, weights, threads: of
             ``verify_database``.
         num_threads: COLMAP's threads (-1: all). seed: COLMAP's random seed.
         progress: progress bar of the verification.
         auto: the trust test of ``verification="two-pass"``'s first-pass intrinsics.
+        focal: the trust test of ``verification="bougnoux"``'s pooled focal lengths.
 
     Returns:
         ``{"reconstructions": {k: pycolmap.Reconstruction}, "database": Path, "sparse": Path,
         "verify": summary or None, "verification": what ran (``"bclfilter"``, ``"colmap"`` or
         ``"two-pass"``), "intrinsics": per camera id ``{"source", "reason", "params",
-        "registered_images"}`` for ``"two-pass"`` (else ``None``), "note": why ``"auto"`` chose
+        "registered_images"}`` for ``"two-pass"`` (``{"source", "reason", "focal", "estimates",
+        "spread"}`` for ``"bougnoux"``; else ``None``), "note": why ``"auto"`` chose
         what it did (else ``None``),
         "seconds": {"extract", "match", "verify", "map"}`` (two-pass: also ``"pass1_map"``)}``.
     """
@@ -163,7 +174,7 @@ def reconstruct(image_dir: str | os.PathLike, out_dir: str | os.PathLike, *,
     t = time.perf_counter()
     matching = pycolmap.FeatureMatchingOptions()
     matching.num_threads = num_threads
-    matching.skip_geometric_verification = ran == "bclfilter"
+    matching.skip_geometric_verification = ran == "bclfilter"   # bougnoux: COLMAP's rows first
     geometry = pycolmap.TwoViewGeometryOptions()
     geometry.min_num_inliers = min_inliers
     geometry.ransac.random_seed = seed
@@ -214,6 +225,17 @@ def reconstruct(image_dir: str | os.PathLike, out_dir: str | os.PathLike, *,
             if auto.keep_colmap_pairs:
                 summary["kept_colmap"] = _keep_colmap_pairs(pycolmap, db_path, first_rows,
                                                             min_inliers)
+    elif ran == "bougnoux":
+        with pycolmap.Database.open(str(db_path)) as db:
+            intrinsics = _adopt_focals(db, estimate_focals(db, focal))
+        (out_dir / "intrinsics.json").write_text(json.dumps(
+            {str(k): v for k, v in intrinsics.items()}, indent=1))
+        seconds["estimate"] = time.perf_counter() - t
+        pairs = _pairs_of_cameras(pycolmap, db_path, {c for c, v in intrinsics.items()
+                                                      if v["source"] == "bougnoux"})
+        t = time.perf_counter()
+        if pairs:
+            summary = verify_database(db_path, pairs=pairs, **verify)
     seconds["verify"] = time.perf_counter() - t
 
     t = time.perf_counter()
@@ -253,6 +275,28 @@ def _adopt_intrinsics(pycolmap, db_path: Path, models: dict, auto: AutoConfig) -
                                  params=[float(v) for v in est.params],
                                  reason=f"bundle adjustment of {seen} registered images")
             out[cid] = entry
+    return out
+
+
+def _adopt_focals(db, estimates: dict) -> dict:
+    """Write each trusted pooled focal length into its camera as the prior; returns, per
+    camera, where its intrinsics came from and why."""
+    out = {}
+    for cam in db.read_all_cameras():
+        cid = int(cam.camera_id)
+        est = estimates[cid]
+        entry = {"source": "colmap", "focal": est["focal"], "estimates": est["estimates"],
+                 "spread": est["spread"], "reason": est["reason"]}
+        if est["trusted"]:
+            params = np.asarray(cam.params, np.float64)
+            for i in cam.focal_length_idxs():
+                params[i] = est["focal"]
+            cam.params = params
+            cam.has_prior_focal_length = True
+            db.update_camera(cam)
+            entry["source"] = "bougnoux"
+        entry["params"] = [float(v) for v in cam.params]
+        out[cid] = entry
     return out
 
 

@@ -176,3 +176,33 @@ def test_two_pass_keeps_colmaps_row_where_bclfilter_rejects_a_pair(tmp_path, mon
     else:
         assert "kept_colmap" not in res["verify"] and degenerate == 6
         assert not res["reconstructions"]
+
+
+def test_bougnoux_writes_the_pooled_focal_as_prior_and_verifies_again(tmp_path):
+    from bclfilter.colmap.intrinsics import FocalConfig
+
+    out = tmp_path / "out"
+    res = reconstruct(_four_images(tmp_path), out, single_camera=True, max_num_features=1024,
+                      num_threads=1, threads=1, progress=False, verification="bougnoux",
+                      focal=FocalConfig(min_estimates=6))
+    assert res["verification"] == "bougnoux" and "pass1_map" not in res["seconds"]
+    (cid, entry), = res["intrinsics"].items()
+    assert entry["source"] == "bougnoux", entry["reason"]
+    assert abs(entry["focal"] / _gt_focal("fountain-P11") - 1) < 0.05   # the guess is +34 %
+    with pycolmap.Database.open(str(out / "database.db")) as db:
+        cam = db.read_camera(cid)
+    assert cam.has_prior_focal_length and cam.params[0] == pytest.approx(entry["focal"])
+    assert res["verify"]["calibrated"] == res["verify"]["verified"] == 6
+    assert json.loads((out / "intrinsics.json").read_text())[str(cid)] == entry
+
+
+def test_bougnoux_keeps_colmaps_rows_for_a_camera_it_cannot_trust(tmp_path):
+    from bclfilter.colmap.intrinsics import FocalConfig
+
+    res = reconstruct(_four_images(tmp_path), tmp_path / "out", single_camera=True,
+                      max_num_features=1024, num_threads=1, threads=1, progress=False,
+                      verification="bougnoux", focal=FocalConfig(min_estimates=100))
+    (cid, entry), = res["intrinsics"].items()
+    assert entry["source"] == "colmap" and "fewer than 100" in entry["reason"]
+    assert res["verify"] is None
+    assert len(read_rows(tmp_path / "out" / "database.db")) == 6
