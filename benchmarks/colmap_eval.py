@@ -19,7 +19,8 @@ of the whole reconstruction.
 
 ``--calibration gt`` gives COLMAP the ground-truth intrinsics (shifted by +0.5 px to COLMAP's
 convention) as prior; ``--calibration none`` lets COLMAP guess (SIMPLE_RADIAL, focal
-1.2 x max side, no prior: bclfilter's "approx" path).
+1.2 x max side, no prior: bclfilter's "approx" path); ``--calibration pp`` (a diagnostic)
+gives the true principal point with that focal guess as the prior.
 """
 
 from __future__ import annotations
@@ -80,6 +81,11 @@ def run_scene(folder: Path, verification: str, calibration: str, work: Path, arg
             raise SystemExit(f"{folder}: images have different K; one camera is assumed")
         kw = {"camera_model": "PINHOLE", "single_camera": True,
               "camera_params": f"{K[0, 0]},{K[1, 1]},{K[0, 2] + 0.5},{K[1, 2] + 0.5}"}
+    elif calibration == "pp":  # a diagnostic: true principal point, focal still guessed
+        K = next(iter(cams.values()))["K"]
+        side = max(next(iter(cams.values()))["width"], next(iter(cams.values()))["height"])
+        kw = {"camera_model": "SIMPLE_RADIAL", "single_camera": True,
+              "camera_params": f"{1.2 * side},{K[0, 2] + 0.5},{K[1, 2] + 0.5},0"}
     else:
         kw = {"camera_model": args.camera_model, "single_camera": True}
     if verification == "two-pass-fixed":  # the second mapping keeps the intrinsics fixed
@@ -141,7 +147,9 @@ def main(argv=None) -> int:
     p.add_argument("--root", required=True, help="folder of scene folders")
     p.add_argument("--scenes", default="fountain-P11,Herz-Jesus-P8,entry-P10")
     p.add_argument("--verifications", default="colmap,bclfilter")
-    p.add_argument("--calibration", choices=("gt", "none"), default="gt")
+    p.add_argument("--calibration", choices=("gt", "none", "pp"), default="gt",
+                   help="pp: the true principal point with COLMAP's focal guess as the "
+                        "prior (a diagnostic)")
     p.add_argument("--camera-model", default="SIMPLE_RADIAL",
                    help="COLMAP's model for --calibration none")
     p.add_argument("--threshold", type=float, default=1.0, help="bclfilter's, pixels")
