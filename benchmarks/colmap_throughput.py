@@ -83,6 +83,9 @@ def main(argv=None) -> int:
     p.add_argument("--repeats", type=int, default=1)
     p.add_argument("--work", default=str(Path.home() / ".cache" / "bclfilter" / "colmap_tp"))
     p.add_argument("--out", default=None)
+    p.add_argument("--clean", default="default",
+                   help="in-process rows (0 workers) per clean-input shortcut setting, e.g. "
+                        "none,default: PipelineConfig.clean_inlier_ratio None or its default")
     p.add_argument("--driver-only", action="store_true",
                    help="also time the writer alone (stub verification: the cluster ceiling)")
     args = p.parse_args(argv)
@@ -95,7 +98,21 @@ def main(argv=None) -> int:
     db, pairs_file = build(work)
     pairs = _matched(db, read_pairs_file(pairs_file))
     rows = []
-    for w in (int(v) for v in args.workers.split(",")):
+    import bclfilter.colmap.worker as wmod
+    from bclfilter.api.core import BCLFilter
+    from bclfilter.pipeline import PipelineConfig
+
+    own_filter = wmod._filter
+    runs = [(int(v), c) for v in args.workers.split(",")
+            for c in (args.clean.split(",") if int(v) == 0 else ["default"])]
+    for w, clean in runs:
+        if w == 0:  # the in-process filter with this shortcut setting
+            config = PipelineConfig() if clean == "default" else PipelineConfig(
+                clean_inlier_ratio=None if clean == "none" else float(clean))
+            shared = BCLFilter(batch_size=16, config=config)
+            wmod._filter = lambda opts, f=shared: f
+        else:
+            wmod._filter = own_filter
         startup = 0.0
         if w > 0:
             t = time.perf_counter()
@@ -108,7 +125,7 @@ def main(argv=None) -> int:
             load0 = os.getloadavg()[0]
             s = verify_database(db, pairs=pairs, workers=w, batch_pairs=args.batch_pairs,
                                 threads=args.threads if w == 0 else 1, progress=False)
-            row = {"workers": w, "pairs": s["verified"], "seconds": round(s["seconds"], 2),
+            row = {"workers": w, "clean": clean, "pairs": s["verified"], "seconds": round(s["seconds"], 2),
                    "pairs_per_s": round(s["pairs_per_s"], 3), "ray_startup_s": round(startup, 1),
                    "load_before": round(load0, 2), "load_after": round(os.getloadavg()[0], 2),
                    "calibrated": s["calibrated"], "degenerate": s["degenerate"]}
@@ -138,11 +155,12 @@ def main(argv=None) -> int:
         print(json.dumps(rows[-1]), flush=True)
     base = next((r["pairs_per_s"] for r in rows if r["workers"] == 1), None)
     lines = [f"`python benchmarks/colmap_throughput.py {' '.join(argv or sys.argv[1:])}`", "",
-             "| workers | pairs | seconds | pairs/s | vs 1 worker | Ray start-up s "
-             "| load avg before / after |", "|---|---|---|---|---|---|---|"]
+             "| workers | clean-input shortcut | pairs | seconds | pairs/s | vs 1 worker "
+             "| Ray start-up s | load avg before / after |", "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         rel = f"{r['pairs_per_s'] / base:.2f}x" if base else "-"
-        lines.append(f"| {r['workers']} | {r['pairs']} | {r['seconds']} | {r['pairs_per_s']} "
+        lines.append(f"| {r['workers']} | {r.get('clean', '-')} | {r['pairs']} | {r['seconds']} "
+                     f"| {r['pairs_per_s']} "
                      f"| {rel} | {r['ray_startup_s']} | {r['load_before']} / {r['load_after']} |")
     print("\n".join(lines))
     if args.out:

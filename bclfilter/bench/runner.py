@@ -87,8 +87,17 @@ METHODS: dict[str, MethodSpec] = {
                    "POSELIB", True),
         MethodSpec("default+clean", "bclfilter default, clean-input shortcut at 0.8",
                    "POSELIB", True, (("clean_inlier_ratio", 0.8),)),
-        MethodSpec("default+clean0.6", "bclfilter default, clean-input shortcut at 0.6",
-                   "POSELIB", True, (("clean_inlier_ratio", 0.6),)),
+        MethodSpec("default+noclean", "bclfilter default without the clean-input shortcut",
+                   "POSELIB", True, (("clean_inlier_ratio", None),)),
+        MethodSpec("default+clean0.6i1k", "bclfilter default, clean-input shortcut at 0.6, "
+                   "its PoseLib run at 1000 iterations", "POSELIB", True,
+                   (("clean_inlier_ratio", 0.6), ("clean_min_iters", 1000),
+                    ("clean_max_iters", 1000))),
+        MethodSpec("default+clean0.6i1k-refit", "as default+clean0.6i1k, no final refit",
+                   "POSELIB", True, (("clean_inlier_ratio", 0.6), ("clean_min_iters", 1000),
+                                     ("clean_max_iters", 1000), ("refit_rounds", 0))),
+        MethodSpec("default+order", "bclfilter default, the matcher's confidence blended "
+                   "into the network's ranking", "POSELIB", True),
         MethodSpec("poselib+order", "PoseLib, sampling in the matcher's confidence order",
                    "POSELIB", False),
         MethodSpec("adalam+poselib", "AdaLAM + PoseLib", "POSELIB", False),
@@ -98,7 +107,8 @@ METHODS: dict[str, MethodSpec] = {
 #: Methods that need keypoint frames and match scores (``images:`` suites).
 FRAME_METHODS = ("default+kp", "adalam+poselib", "adalam+magsac")
 #: Variants of the default path measured on request only.
-VARIANT_METHODS = ("default+clean", "default+clean0.6", "poselib+order")
+VARIANT_METHODS = ("default+clean", "default+noclean", "default+clean0.6i1k",
+                   "default+clean0.6i1k-refit", "poselib+order", "default+order")
 DEFAULT_METHODS = tuple(m for m in METHODS if m not in FRAME_METHODS + VARIANT_METHODS)
 
 
@@ -186,7 +196,9 @@ class _Runner:
         res = self._pipeline(self.model, x[:, :2], x[:, 2:], th, refine=self.spec.backend,
                              prob=self.prob, max_iters=self.max_iters, device=self.device,
                              focal=focal, config=PipelineConfig(**dict(self.spec.config)),
-                             **({"prior": prior[0]} if prior else {}))
+                             **({"prior": prior[0]} if prior else {}),
+                             **({"quality": -_matcher_ratios(pair)}
+                                if self.spec.key == "default+order" else {}))
         return self._finish(res.E, x, np.asarray(res.inliers, bool), gt, pair, t0,
                             fallback=res.fallback, pose=(res.R, res.t))
 

@@ -59,8 +59,9 @@ class PipelineConfig:
     #: runs on all points with at least ``clean_min_iters`` iterations; where its model's
     #: inlier ratio reaches ``clean_inlier_ratio`` the network is skipped and that model
     #: (refitted) is the answer (``selection["kept"] == "plain"``, reason ``clean input``).
-    #: ``None`` turns it off.
-    clean_inlier_ratio: float | None = None
+    #: ``None`` turns it off. At 0.6 it changes no pose on the measured suites and makes a
+    #: LightGlue pair cost what PoseLib costs (``docs/decisions.md``).
+    clean_inlier_ratio: float | None = 0.6
     clean_min_iters: int = 50
     #: ... and at most ``clean_max_iters``: 17 iterations find an 80 %-inlier model with
     #: probability 0.999, so on a set that is not clean the attempt stays cheap.

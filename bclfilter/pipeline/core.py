@@ -25,8 +25,9 @@ The paths (the acceptance rule and the inlier test of ``pipeline.acceptance`` in
   reports it.
 * **Keypoint prior** (``priors``): where an independent filter (AdaLAM on keypoint frames,
   ``pipeline.prior``) accepts enough matches, the estimator sees only those.
-* **Clean-input shortcut** (``config.clean_inlier_ratio``, off by default): where PoseLib
-  alone on all points finds a model with that inlier ratio, the network is skipped.
+* **Clean-input shortcut** (``config.clean_inlier_ratio``, 0.6 by default): where a short
+  PoseLib run on all points finds a model with that inlier ratio (LightGlue and
+  ratio-tested sets), the network is skipped.
 * **Fallback**: the named estimator (PoseLib when none was named) on all points, when the
   network cannot run or its result is degenerate; ``fallback`` says why.
 
@@ -49,6 +50,7 @@ from bclfilter.pipeline.config import CANDIDATES, DEFAULT_BACKEND, PipelineConfi
 from bclfilter.pipeline.refine import (
     Model,
     as_model,
+    blend_ranks,
     iteration_bound,
     narrow_guided,
     ordering_uninformative,
@@ -190,8 +192,8 @@ def _plain_competes(backend, model: Model, cand, why, mode, x1n, x2n, threshold,
 
 
 def finish(x1n, x2n, threshold, e_hat, scores, kept, network_ms, refine, focal, candidates,
-           prob, max_iters, prior=None, config: PipelineConfig = _DEFAULT_CONFIG
-           ) -> PipelineResult:
+           prob, max_iters, prior=None, config: PipelineConfig = _DEFAULT_CONFIG,
+           quality=None) -> PipelineResult:
     """Everything after the network for one pair: the guided estimator (or the network's own
     ``E``), the never-worse check, the refit, verification, and the fallback if degenerate.
 
@@ -200,6 +202,8 @@ def finish(x1n, x2n, threshold, e_hat, scores, kept, network_ms, refine, focal, 
         e_hat: ``(3, 3)`` the network's E. scores: ``(N,)`` its ranking. kept: ``(M,)`` the
             indices it kept. network_ms: its time. prior: optional ``(N,)`` bool mask.
         refine, focal, candidates, prob, max_iters: as in ``estimate_normalized``.
+        quality: optional ``(N,)`` matcher confidence: the estimator's subset, order and
+            checks follow ``blend_ranks(scores, quality)`` instead of the network alone.
     """
     n = len(x1n)
     timings = {"network": network_ms}
@@ -215,14 +219,16 @@ def finish(x1n, x2n, threshold, e_hat, scores, kept, network_ms, refine, focal, 
         name = "BCLNET"
     else:
         name = f"BCLNET+{backend.name}"
-        mode, cand = select_candidates(candidates, backend.name, n, kept, probabilities, config)
+        rank = probabilities if quality is None else blend_ranks(probabilities, quality)
+        mode, cand = select_candidates(candidates, backend.name, n, kept, probabilities, config,
+                                       rank=rank)
         if prior is not None and prior.sum() >= config.min_candidates:
             mode, cand = "prior", np.flatnonzero(prior)
         max_iters = iteration_bound(backend.name, max_iters, config)
         # samplers that use a ranking (PROSAC; PoseLib's progressive sampling) take the
         # best-ranked first (stable); PoseLib samples uniformly within the "top" subset
         order = (None if mode in ("top", "prior")
-                 else np.argsort(-probabilities[cand], kind="stable"))
+                 else np.argsort(-rank[cand], kind="stable"))
         est = backend.estimate(x1n[cand], x2n[cand], threshold, prob=prob, max_iters=max_iters,
                                order=order)
         timings["guided"] = _ms(t0)
@@ -234,10 +240,10 @@ def finish(x1n, x2n, threshold, e_hat, scores, kept, network_ms, refine, focal, 
             timings["refit"] = _ms(t1)
             # not after a prefilter by an independent prior: the ranking was not used
             why = None if mode == "prior" else ordering_uninformative(
-                probabilities, verify(model.E, x1n, x2n, threshold), config)
+                rank, verify(model.E, x1n, x2n, threshold), config)
             if why is not None:
                 model, cand, selection = _plain_competes(
-                    backend, model, cand, why, mode, x1n, x2n, threshold, probabilities, prob,
+                    backend, model, cand, why, mode, x1n, x2n, threshold, rank, prob,
                     max_iters, config)
                 timings["compete"] = selection["ms"]
     timings["refine"] = _ms(t0)
@@ -311,6 +317,7 @@ def estimate_normalized_batch(model: BCLNet | None, pairs: Sequence[tuple[np.nda
                               focals: float | Sequence[float] | None = None,
                               batch_size: int = 16, no_model_reason: str | None = None,
                               priors: Sequence[np.ndarray | None] | None = None,
+                              qualities: Sequence[np.ndarray | None] | None = None,
                               config: PipelineConfig | None = None) -> list[PipelineResult]:
     """``estimate_normalized`` for many pairs, one network forward per group of equal ``N``.
 
@@ -360,6 +367,13 @@ def estimate_normalized_batch(model: BCLNet | None, pairs: Sequence[tuple[np.nda
     if len(priors) != len(pairs) or any(q is not None and len(q) != len(a)
                                         for q, (a, _) in zip(priors, pairs)):
         raise ValueError("expected one prior mask of N_i elements (or None) per pair")
+    qualities = [None] * len(pairs) if qualities is None else [
+        None if q is None else np.asarray(q, np.float64).reshape(-1) for q in qualities]
+    if len(qualities) != len(pairs) or any(
+            q is not None and (len(q) != len(a) or not np.all(np.isfinite(q)))
+            for q, (a, _) in zip(qualities, pairs)):
+        raise ValueError("expected one finite match-quality vector of N_i elements (or None) "
+                         "per pair")
     config = _DEFAULT_CONFIG if config is None else config
     if not isinstance(config, PipelineConfig):
         raise TypeError(f"config must be a PipelineConfig, got {type(config).__name__}")
@@ -408,7 +422,7 @@ def estimate_normalized_batch(model: BCLNet | None, pairs: Sequence[tuple[np.nda
             for j, i in enumerate(chunk):
                 results[i] = finish(*pairs[i], thresholds[i], e_hat[j], scores[j], kept[j],
                                     net_ms, refine, focals[i], candidates, prob, max_iters,
-                                    priors[i], config)
+                                    priors[i], config, quality=qualities[i])
     for r in results:
         if r.E is not None:  # OpenCV's USAC returns E at an arbitrary scale
             r.E = np.asarray(r.E, dtype=np.float64) / np.linalg.norm(r.E)
@@ -422,7 +436,8 @@ def estimate_normalized(model: BCLNet | None, x1n: np.ndarray, x2n: np.ndarray,
                         device=None, focal: float | None = None,
                         no_model_reason: str | None = None,
                         prior: np.ndarray | None = None,
-                        config: PipelineConfig | None = None) -> PipelineResult:
+                        config: PipelineConfig | None = None,
+                        quality: np.ndarray | None = None) -> PipelineResult:
     """Essential matrix and inlier mask of one pair with BCLNet (see the module docstring).
 
     Args:
@@ -444,6 +459,9 @@ def estimate_normalized(model: BCLNet | None, x1n: np.ndarray, x2n: np.ndarray,
         prior: optional ``(N,)`` bool, the matches an independent filter accepts (AdaLAM on
             keypoint frames, ``bclfilter.pipeline.prior``).
         config: the pipeline's tuning (default ``PipelineConfig()``).
+        quality: optional ``(N,)`` the matcher's own confidence per match, higher is better
+            (``1 - Lowe ratio``, LightGlue's score): the estimator's subset and order follow
+            the mean of its rank and the network's (``refine.blend_ranks``).
     Returns:
         ``PipelineResult``.
     """
@@ -452,4 +470,5 @@ def estimate_normalized(model: BCLNet | None, x1n: np.ndarray, x2n: np.ndarray,
                                      device=device, focals=focal,
                                      no_model_reason=no_model_reason,
                                      priors=None if prior is None else [prior],
-                                     config=config)[0]
+                                     config=config,
+                                     qualities=None if quality is None else [quality])[0]

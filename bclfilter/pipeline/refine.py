@@ -109,6 +109,22 @@ def refit(m: Model, x1n: np.ndarray, x2n: np.ndarray, threshold: float,
     return best
 
 
+def blend_ranks(probabilities: np.ndarray, quality: np.ndarray) -> np.ndarray:
+    """``(N,)`` in (0, 1]: the mean of the network's and the matcher's rank fractions.
+
+    Ranks, not values: the two scales (sigmoid probabilities; 1 - Lowe ratio or a LightGlue
+    score) are not comparable, while "among the best tenth for both" is. Ties keep input
+    order (stable sorts), so the blend is deterministic.
+    """
+    n = len(probabilities)
+    out = np.zeros(n, np.float64)
+    for v in (probabilities, quality):
+        r = np.empty(n, np.float64)
+        r[np.argsort(v, kind="stable")] = np.arange(1, n + 1)
+        out += r / (2.0 * n)
+    return out
+
+
 def ordering_uninformative(probabilities: np.ndarray, inliers: np.ndarray,
                            config: PipelineConfig) -> str | None:
     """Why the network's ranking may not help for this pair (so a plain estimator run is
@@ -140,13 +156,15 @@ def ordering_uninformative(probabilities: np.ndarray, inliers: np.ndarray,
 
 
 def select_candidates(mode: str, backend_name: str, n: int, kept: np.ndarray,
-                      probabilities: np.ndarray, config: PipelineConfig
-                      ) -> tuple[str, np.ndarray]:
+                      probabilities: np.ndarray, config: PipelineConfig,
+                      rank: np.ndarray | None = None) -> tuple[str, np.ndarray]:
     """The points a backend sees: ``(resolved mode, sorted indices)``.
 
     ``"auto"`` resolves to ``"top"`` for PoseLib, ``"all"`` for PROSAC (it samples in the
-    network's order) and below ``config.small_n`` points, else ``"kept"``.
+    network's order) and below ``config.small_n`` points, else ``"kept"``. ``"top"`` takes the
+    best of ``rank`` (default: ``probabilities``) in a number set by ``probabilities``.
     """
+    rank = probabilities if rank is None else rank
     if mode == "auto":
         if backend_name == "POSELIB":
             mode = "top"
@@ -155,7 +173,7 @@ def select_candidates(mode: str, backend_name: str, n: int, kept: np.ndarray,
     if mode == "top":
         k = max(n // 4, min(n, config.top_min),
                 min(n, math.ceil(config.top_verified * int(np.sum(probabilities > 0.5)))))
-        cand = np.sort(np.argsort(-probabilities, kind="stable")[:k])
+        cand = np.sort(np.argsort(-rank, kind="stable")[:k])
     elif mode == "kept":
         cand = np.sort(kept)
     elif mode == "verified":

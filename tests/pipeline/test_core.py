@@ -174,11 +174,15 @@ def test_clean_shortcut_skips_the_network_only_on_clean_input(random_model, rati
         assert r.backend == "BCLNET+POSELIB"
 
 
-def test_clean_shortcut_is_off_by_default_and_for_other_estimators(random_model):
+def test_clean_shortcut_is_on_by_default_at_0_6_and_off_for_other_estimators(random_model):
     p, x1, x2, th, f = normalized_pair(3, n=300, inlier_ratio=0.95)
-    for config, refine in ((PipelineConfig(), "POSELIB"),
-                           (PipelineConfig(clean_inlier_ratio=0.8), "USAC_MAGSAC"),
-                           (PipelineConfig(clean_inlier_ratio=0.8), None)):
+    model = _NoForward(random_model)
+    r = estimate_normalized(model, x1, x2, th, focal=f, refine="POSELIB")
+    assert model.calls == 0 and PipelineConfig().clean_inlier_ratio == 0.6
+    assert ">= 0.6" in r.selection["reason"]
+    for config, refine in ((PipelineConfig(clean_inlier_ratio=None), "POSELIB"),
+                           (PipelineConfig(), "USAC_MAGSAC"),
+                           (PipelineConfig(), None)):
         model = _NoForward(random_model)
         estimate_normalized(model, x1, x2, th, focal=f, refine=refine, config=config)
         assert model.calls == 1

@@ -9,6 +9,7 @@ from bclfilter.geometry import essential_from_pose, essential_projection, rotati
 from bclfilter.pipeline import PipelineConfig, estimate_normalized, msac_score, verify
 from bclfilter.pipeline.refine import (
     Model,
+    blend_ranks,
     narrow_guided,
     ordering_uninformative,
     refit,
@@ -49,6 +50,37 @@ def test_default_sees_the_best_ranked_subset():
                                               int(np.ceil(CONFIG.top_verified * len(accepted)))))
     assert np.isin(accepted, r.candidates).all()   # the oracle's best-ranked points
     assert p.is_inlier[accepted].mean() > 0.95
+
+
+def test_blend_ranks_is_the_mean_rank_fraction_of_both():
+    prob = np.array([0.9, 0.1, 0.5, 0.3])
+    quality = np.array([0.0, 1.0, 0.8, 0.2])          # the matcher's order is nearly reversed
+    b = blend_ranks(prob, quality)
+    np.testing.assert_allclose(b, [(4 + 1) / 8, (1 + 4) / 8, (3 + 3) / 8, (2 + 2) / 8])
+    np.testing.assert_allclose(blend_ranks(prob, prob), [1.0, 0.25, 0.75, 0.5])
+    # scale-free: any monotone change of either input leaves the blend as it is
+    np.testing.assert_allclose(blend_ranks(prob ** 3, np.exp(quality)), b)
+
+
+def test_match_quality_moves_the_subset_towards_the_matchers_best():
+    # a random-order network: alone, its subset holds inliers at the overall ratio; the
+    # matcher's confidence (higher for the true inliers) lifts them into the subset
+    p, x1, x2, th, f = _pair(6, n=2000, inlier_ratio=0.25)
+    quality = np.where(p.is_inlier, 1.0, 0.0) + np.random.default_rng(1).uniform(0, 0.5, 2000)
+    config = CONFIG.replace(clean_inlier_ratio=None)
+    alone = estimate_normalized(random_order_net(), x1, x2, th, focal=f, config=config)
+    blended = estimate_normalized(random_order_net(), x1, x2, th, focal=f, config=config,
+                                  quality=quality)
+    # alone the ranking is seen to be uninformative and a plain run on all points competes
+    assert "uninformative ranking" in alone.selection["reason"]
+    assert blended.selection is None or "uninformative" not in blended.selection["reason"]
+    # the subset (the network's count, 1.25 x its ~1000 accepted) holds nearly every inlier,
+    # where a random subset of that size would hold 62 %
+    share = p.is_inlier[blended.candidates].sum() / p.is_inlier.sum()
+    assert len(blended.candidates) < 1300 and share > 0.9
+    assert rot_err(blended, p) < 1.0
+    with pytest.raises(ValueError, match="match-quality"):
+        estimate_normalized(random_order_net(), x1, x2, th, quality=quality[:10])
 
 
 def test_top_candidates_widen_to_the_network_verified_count():
@@ -110,7 +142,9 @@ def test_never_worse_on_a_random_order_network():
 
 def test_never_worse_on_a_high_inlier_set():
     p, x1, x2, th, f = _pair(5, n=500, inlier_ratio=0.9)
-    r = estimate_normalized(oracle_net(p), x1, x2, th, focal=f)
+    # the rule behind the network: the clean-input shortcut would answer before it
+    r = estimate_normalized(oracle_net(p), x1, x2, th, focal=f,
+                            config=CONFIG.replace(clean_inlier_ratio=None))
     assert r.selection is not None and r.selection["reason"].startswith("high inlier ratio")
     assert r.selection["kept"] in ("guided", "plain") and r.selection["ms"] >= 0
     assert rot_err(r, p) < 1.0
