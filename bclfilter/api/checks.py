@@ -277,3 +277,16 @@ def backend_name(value, what: str) -> str:
         return key
     raise TypeError(f"{what} must be an OpenCV flag (e.g. cv2.USAC_MAGSAC) or a backend name, "
                     f"got {type(value).__name__} {value!r}")
+
+
+def match_scores(name: str, scores, n: int) -> np.ndarray:
+    """The matcher's ``(N,)`` confidence per match (higher is better), finite floats."""
+    s = numeric_array(name, scores, f"an (N,) array of match confidences (N = {n})")
+    s = s.astype(np.float64).reshape(-1) if s.ndim in (1, 2) and s.size == n else s
+    if s.shape != (n,):
+        raise ValueError(f"{name} must have one confidence per correspondence, shape ({n},), "
+                         f"got shape {np.shape(scores)}")
+    if not np.isfinite(s).all():
+        raise ValueError(f"{name} must be finite, got {int((~np.isfinite(s)).sum())} "
+                         f"NaN or inf value(s)")
+    return s

@@ -249,14 +249,15 @@ class BCLFilter:
 
     # -- core --------------------------------------------------------------------------------
 
-    def _run(self, prepared: list[dict], refine, prob: float, max_iters: int, priors=None
-             ) -> list[PipelineResult]:
+    def _run(self, prepared: list[dict], refine, prob: float, max_iters: int, priors=None,
+             qualities=None) -> list[PipelineResult]:
         results = estimate_normalized_batch(
             self.model, [(p["x1n"], p["x2n"]) for p in prepared],
             [p["threshold_n"] for p in prepared], refine=refine, candidates=self.candidates,
             prob=prob, max_iters=max_iters, focals=[p["focal"] for p in prepared],
             batch_size=self.batch_size,
-            no_model_reason=self.no_model_reason, priors=priors, config=self.config)
+            no_model_reason=self.no_model_reason, priors=priors, config=self.config,
+            qualities=qualities)
         if self.model is None:
             warnings.warn(f"bclfilter: {self.no_model_reason}", BCLFilterWarning,
                           stacklevel=_checks.caller_stacklevel())
@@ -313,7 +314,7 @@ class BCLFilter:
     def find_essential(self, points1, points2, K1, K2=None, *, distCoeffs1=None,
                        distCoeffs2=None, method=_UNSET, threshold: float = 1.0,
                        prob: float = 0.999, maxIters: int = 1000, refine=_UNSET,
-                       return_info: bool = False):
+                       scores=None, return_info: bool = False):
         """``cv2.findEssentialMat`` for one pair with this filter's model.
 
         Args:
@@ -325,6 +326,9 @@ class BCLFilter:
             method, refine: the refinement (module docstring); ``refine`` defaults to the
                 filter's.
             threshold: pixels. prob, maxIters: for the robust estimator.
+            scores: optional ``(N,)`` the matcher's confidence per match, higher is better
+                (``-`` Lowe's ratio, a LightGlue score): PoseLib then samples all points in
+                the order of its rank blended with the network's (``docs/decisions.md``).
             return_info: also return the info dict.
         Returns:
             ``(E (3, 3) float64, mask (N, 1) uint8)``, plus ``info`` if ``return_info``.
@@ -332,18 +336,20 @@ class BCLFilter:
         return self.find_essential_batch([(points1, points2, K1, K2)], distCoeffs1=distCoeffs1,
                                          distCoeffs2=distCoeffs2, method=method,
                                          threshold=threshold, prob=prob, maxIters=maxIters,
-                                         refine=refine, return_info=return_info)[0]
+                                         refine=refine, return_info=return_info,
+                                         scores=None if scores is None else [scores])[0]
 
     __call__ = find_essential
 
     def find_essential_batch(self, pairs: Sequence[tuple], *, distCoeffs1=None,
                              distCoeffs2=None, method=_UNSET, threshold: float = 1.0,
                              prob: float = 0.999, maxIters: int = 1000, refine=_UNSET,
-                             return_info: bool = False) -> list:
+                             return_info: bool = False, scores=None) -> list:
         """``find_essential`` for many pairs; the network runs once per group of equal ``N``.
 
         Args:
             pairs: ``[(points1, points2, K1), ...]`` or ``[(points1, points2, K1, K2), ...]``.
+            scores: ``None`` or one ``(N_i,)`` confidence array (or ``None``) per pair.
             the rest: as ``find_essential``, the same for every pair.
         Returns:
             One ``(E, mask)`` (or ``(E, mask, info)``) per pair, equal to the per-pair call's
@@ -351,10 +357,10 @@ class BCLFilter:
         """
         chosen = _resolve_refine(method, self.refine if refine is _UNSET else refine)
         return self._estimate(pairs, distCoeffs1, distCoeffs2, chosen, threshold, prob, maxIters,
-                              return_info)
+                              return_info, scores=scores)
 
     def _estimate(self, pairs, distCoeffs1, distCoeffs2, chosen, threshold, prob, maxIters,
-                  return_info, _mask=None) -> list:
+                  return_info, _mask=None, scores=None) -> list:
         prob = _checks.positive("prob", prob, below_one=True)
         max_iters = _checks.max_iters(maxIters)
         prepared = []
@@ -368,7 +374,17 @@ class BCLFilter:
             prepared.append(self._prepare(p1, p2, K1, K2, distCoeffs1, distCoeffs2, threshold))
         if _mask is not None:
             _checks.writable_mask(_mask, prepared[0]["n"])
-        results = self._run(prepared, chosen, prob, max_iters)
+        qualities = None
+        if scores is not None:
+            if not isinstance(scores, (list, tuple)) or len(scores) != len(prepared):
+                got = (f"{len(scores)} entries" if isinstance(scores, (list, tuple))
+                       else type(scores).__name__)
+                raise ValueError(f"scores must be a list of one (N_i,) array (or None) per "
+                                 f"pair, {len(prepared)} entries; got {got}")
+            qualities = [None if q is None else _checks.match_scores(
+                "scores" if len(prepared) == 1 else f"scores[{i}]", q, p["n"])
+                for i, (q, p) in enumerate(zip(scores, prepared))]
+        results = self._run(prepared, chosen, prob, max_iters, qualities=qualities)
         out = []
         for r, prep in zip(results, prepared):
             E, mask = self._outputs(r, prep["n"], _mask)
@@ -683,7 +699,8 @@ def find_essential_bcl(points1: _Arr, points2: _Arr, cameraMatrix1: _Arr, camera
 
 def find_essential_bcl(points1, points2, *args, refine="method", model: BCLNet | None = None,
                        device: str | torch.device | None = None, return_info: bool = False,
-                       precision: str | None = None, **kwargs) -> _EMask | _EMaskInfo:
+                       precision: str | None = None, scores=None,
+                       **kwargs) -> _EMask | _EMaskInfo:
     """``cv2.findEssentialMat`` with BCLNet in front: the same calls, the same return types.
 
     All four OpenCV overloads, positionally or by keyword (OpenCV's parameter names):
@@ -717,6 +734,9 @@ def find_essential_bcl(points1, points2, *args, refine="method", model: BCLNet |
         device: where the network runs.
         precision: ``None`` (the model's setting, ``"auto"`` for the default model), ``"auto"``,
             ``"bf16"`` or ``"fp32"`` (``BCLNet.set_precision``).
+        scores: optional ``(N,)`` the matcher's confidence per match, higher is better
+            (``-`` Lowe's ratio, a LightGlue score): PoseLib samples all points in the order
+            of its rank blended with the network's (``BCLFilter.find_essential``).
         return_info: also return a dict: ``R (3, 3)``, ``t (3,)`` (the pose, when an
             estimator gave one), ``selection`` (the never-worse check), ``probabilities
             (N,)``, ``kept (M,)``,
@@ -777,7 +797,8 @@ def find_essential_bcl(points1, points2, *args, refine="method", model: BCLNet |
                     raise ValueError("cameraMatrix2 needs cameraMatrix (the first camera) too")
             pair, d1, d2, name = (points1, points2, K1, a["cameraMatrix2"]), None, None, "camera"
         chosen, dists = _resolve_refine(method, refine), (d1, d2)
-    E, mask, info = filt._estimate([pair], *dists, chosen, **common)[0]
+    E, mask, info = filt._estimate([pair], *dists, chosen, **common,
+                                   scores=None if scores is None else [scores])[0]
     info["overload"] = name
     return (E, mask, info) if return_info else (E, mask)
 

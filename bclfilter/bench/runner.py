@@ -97,7 +97,10 @@ METHODS: dict[str, MethodSpec] = {
                    "POSELIB", True, (("clean_inlier_ratio", 0.6), ("clean_min_iters", 1000),
                                      ("clean_max_iters", 1000), ("refit_rounds", 0))),
         MethodSpec("default+order", "bclfilter default, the matcher's confidence blended "
-                   "into the network's ranking", "POSELIB", True),
+                   "into the network's ranking (all points, progressive sampling)", "POSELIB",
+                   True),
+        MethodSpec("default+order-top", "as default+order within the network's top subset",
+                   "POSELIB", True),
         MethodSpec("poselib+order", "PoseLib, sampling in the matcher's confidence order",
                    "POSELIB", False),
         MethodSpec("adalam+poselib", "AdaLAM + PoseLib", "POSELIB", False),
@@ -108,7 +111,8 @@ METHODS: dict[str, MethodSpec] = {
 FRAME_METHODS = ("default+kp", "adalam+poselib", "adalam+magsac")
 #: Variants of the default path measured on request only.
 VARIANT_METHODS = ("default+clean", "default+noclean", "default+clean0.6i1k",
-                   "default+clean0.6i1k-refit", "poselib+order", "default+order")
+                   "default+clean0.6i1k-refit", "poselib+order", "default+order",
+                   "default+order-top")
 DEFAULT_METHODS = tuple(m for m in METHODS if m not in FRAME_METHODS + VARIANT_METHODS)
 
 
@@ -198,7 +202,9 @@ class _Runner:
                              focal=focal, config=PipelineConfig(**dict(self.spec.config)),
                              **({"prior": prior[0]} if prior else {}),
                              **({"quality": -_matcher_ratios(pair)}
-                                if self.spec.key == "default+order" else {}))
+                                if self.spec.key.startswith("default+order") else {}),
+                             **({"candidates": "top"} if self.spec.key == "default+order-top"
+                                else {}))
         return self._finish(res.E, x, np.asarray(res.inliers, bool), gt, pair, t0,
                             fallback=res.fallback, pose=(res.R, res.t))
 

@@ -202,8 +202,9 @@ def finish(x1n, x2n, threshold, e_hat, scores, kept, network_ms, refine, focal, 
         e_hat: ``(3, 3)`` the network's E. scores: ``(N,)`` its ranking. kept: ``(M,)`` the
             indices it kept. network_ms: its time. prior: optional ``(N,)`` bool mask.
         refine, focal, candidates, prob, max_iters: as in ``estimate_normalized``.
-        quality: optional ``(N,)`` matcher confidence: the estimator's subset, order and
-            checks follow ``blend_ranks(scores, quality)`` instead of the network alone.
+        quality: optional ``(N,)`` matcher confidence: the estimator's order and checks
+            follow ``blend_ranks(scores, quality)`` instead of the network alone, and with
+            ``candidates="auto"`` it sees all points in that order.
     """
     n = len(x1n)
     timings = {"network": network_ms}
@@ -220,6 +221,11 @@ def finish(x1n, x2n, threshold, e_hat, scores, kept, network_ms, refine, focal, 
     else:
         name = f"BCLNET+{backend.name}"
         rank = probabilities if quality is None else blend_ranks(probabilities, quality)
+        if quality is not None and candidates == "auto":
+            # with the matcher's confidence, every point in the blended order (PoseLib's
+            # progressive sampling): on mutual-NN DISK matches it beat the blend within the
+            # network's subset by 4 mAP5 points (docs/decisions.md)
+            candidates = "all"
         mode, cand = select_candidates(candidates, backend.name, n, kept, probabilities, config,
                                        rank=rank)
         if prior is not None and prior.sum() >= config.min_candidates:
@@ -460,8 +466,8 @@ def estimate_normalized(model: BCLNet | None, x1n: np.ndarray, x2n: np.ndarray,
             keypoint frames, ``bclfilter.pipeline.prior``).
         config: the pipeline's tuning (default ``PipelineConfig()``).
         quality: optional ``(N,)`` the matcher's own confidence per match, higher is better
-            (``1 - Lowe ratio``, LightGlue's score): the estimator's subset and order follow
-            the mean of its rank and the network's (``refine.blend_ranks``).
+            (``-`` Lowe's ratio, LightGlue's score): the estimator samples all points in the
+            order of the mean of its rank and the network's (``refine.blend_ranks``).
     Returns:
         ``PipelineResult``.
     """

@@ -438,3 +438,42 @@ def test_repeated_calls_are_identical_for_a_thread_count(shipped_model, refine):
     for E, mask in runs[1:]:
         np.testing.assert_array_equal(E, runs[0][0])
         np.testing.assert_array_equal(mask, runs[0][1])
+
+
+# ---------------------------------------------------------------------------------- scores
+
+
+def test_match_scores_make_poselib_sample_all_points_in_the_blended_order(model):
+    big = one_camera_pair(seed=5, n=2000, inlier_ratio=0.3)
+    scores = big["gt"] + np.random.default_rng(0).uniform(0, 0.8, 2000)  # informative
+    _, _, plain = bclfilter.find_essential_bcl(big["p1"], big["p2"], big["K"], model=model,
+                                               return_info=True)
+    E, mask, info = bclfilter.find_essential_bcl(big["p1"], big["p2"], big["K"], model=model,
+                                                 scores=scores, return_info=True)
+    assert len(plain["candidates"]) < 2000 and len(info["candidates"]) == 2000
+    assert info["backend"] == "BCLNET+POSELIB"
+    assert (mask[:, 0] == 1)[big["gt"]].mean() > 0.9          # the true inliers are found
+    # the same through the filter object and its batch call
+    f = BCLFilter(model)
+    E2, _ = f.find_essential(big["p1"], big["p2"], big["K"], scores=scores)
+    (E3, _), = f.find_essential_batch([(big["p1"], big["p2"], big["K"])], scores=[scores])
+    np.testing.assert_allclose(E2, E, atol=1e-9)
+    np.testing.assert_allclose(E3, E, atol=1e-9)
+
+
+def test_bad_match_scores_are_refused(scene, model):
+    n = len(scene["p1"])
+    with pytest.raises(ValueError, match=rf"scores must have one confidence.*\({n},\)"):
+        bclfilter.find_essential_bcl(scene["p1"], scene["p2"], scene["K"], model=model,
+                                     scores=np.ones(n - 1))
+    bad = np.ones(n)
+    bad[3] = np.nan
+    with pytest.raises(ValueError, match="scores must be finite"):
+        bclfilter.find_essential_bcl(scene["p1"], scene["p2"], scene["K"], model=model,
+                                     scores=bad)
+    with pytest.raises(ValueError, match="one .* per pair"):
+        BCLFilter(model).find_essential_batch([(scene["p1"], scene["p2"], scene["K"])],
+                                              scores=np.ones(n))
+    with pytest.raises(TypeError, match="scores"):
+        bclfilter.find_essential_bcl(scene["p1"], scene["p2"], scene["K"], model=model,
+                                     scores="high")

@@ -62,23 +62,25 @@ def test_blend_ranks_is_the_mean_rank_fraction_of_both():
     np.testing.assert_allclose(blend_ranks(prob ** 3, np.exp(quality)), b)
 
 
-def test_match_quality_moves_the_subset_towards_the_matchers_best():
-    # a random-order network: alone, its subset holds inliers at the overall ratio; the
-    # matcher's confidence (higher for the true inliers) lifts them into the subset
+def test_match_quality_ranks_the_points_poselib_sees():
+    # a random-order network: alone, its ranking is seen to be uninformative and a plain run
+    # on all points competes; the matcher's confidence (higher for the true inliers) fixes that
     p, x1, x2, th, f = _pair(6, n=2000, inlier_ratio=0.25)
     quality = np.where(p.is_inlier, 1.0, 0.0) + np.random.default_rng(1).uniform(0, 0.5, 2000)
     config = CONFIG.replace(clean_inlier_ratio=None)
     alone = estimate_normalized(random_order_net(), x1, x2, th, focal=f, config=config)
+    assert "uninformative ranking" in alone.selection["reason"]
+    # by default: every point, sampled in the blended order
     blended = estimate_normalized(random_order_net(), x1, x2, th, focal=f, config=config,
                                   quality=quality)
-    # alone the ranking is seen to be uninformative and a plain run on all points competes
-    assert "uninformative ranking" in alone.selection["reason"]
+    assert len(blended.candidates) == 2000 and rot_err(blended, p) < 1.0
     assert blended.selection is None or "uninformative" not in blended.selection["reason"]
-    # the subset (the network's count, 1.25 x its ~1000 accepted) holds nearly every inlier,
-    # where a random subset of that size would hold 62 %
-    share = p.is_inlier[blended.candidates].sum() / p.is_inlier.sum()
-    assert len(blended.candidates) < 1300 and share > 0.9
-    assert rot_err(blended, p) < 1.0
+    # within the network's top subset (its count, 1.25 x its ~1000 accepted): the subset
+    # holds nearly every inlier, where a random subset of that size would hold 62 %
+    top = estimate_normalized(random_order_net(), x1, x2, th, focal=f, config=config,
+                              quality=quality, candidates="top")
+    share = p.is_inlier[top.candidates].sum() / p.is_inlier.sum()
+    assert len(top.candidates) < 1300 and share > 0.9
     with pytest.raises(ValueError, match="match-quality"):
         estimate_normalized(random_order_net(), x1, x2, th, quality=quality[:10])
 
