@@ -98,21 +98,10 @@ def main(argv=None) -> int:
     db, pairs_file = build(work)
     pairs = _matched(db, read_pairs_file(pairs_file))
     rows = []
-    import bclfilter.colmap.worker as wmod
-    from bclfilter.api.core import BCLFilter
-    from bclfilter.pipeline import PipelineConfig
-
-    own_filter = wmod._filter
     runs = [(int(v), c) for v in args.workers.split(",")
             for c in (args.clean.split(",") if int(v) == 0 else ["default"])]
     for w, clean in runs:
-        if w == 0:  # the in-process filter with this shortcut setting
-            config = PipelineConfig() if clean == "default" else PipelineConfig(
-                clean_inlier_ratio=None if clean == "none" else float(clean))
-            shared = BCLFilter(batch_size=16, config=config)
-            wmod._filter = lambda opts, f=shared: f
-        else:
-            wmod._filter = own_filter
+        ratio = 0.6 if clean == "default" else None if clean == "none" else float(clean)
         startup = 0.0
         if w > 0:
             t = time.perf_counter()
@@ -124,8 +113,10 @@ def main(argv=None) -> int:
         for r in range(args.repeats):
             load0 = os.getloadavg()[0]
             s = verify_database(db, pairs=pairs, workers=w, batch_pairs=args.batch_pairs,
-                                threads=args.threads if w == 0 else 1, progress=False)
-            row = {"workers": w, "clean": clean, "pairs": s["verified"], "seconds": round(s["seconds"], 2),
+                                threads=args.threads if w == 0 else 1, progress=False,
+                                clean_inlier_ratio=ratio)
+            row = {"workers": w, "clean": clean, "pairs": s["verified"],
+                   "seconds": round(s["seconds"], 2),
                    "pairs_per_s": round(s["pairs_per_s"], 3), "ray_startup_s": round(startup, 1),
                    "load_before": round(load0, 2), "load_after": round(os.getloadavg()[0], 2),
                    "calibrated": s["calibrated"], "degenerate": s["degenerate"]}

@@ -23,6 +23,20 @@ def _verify_flags(p: argparse.ArgumentParser) -> None:
                    help="torch threads per worker (default: 1 in Ray workers, torch's own "
                         "in-process)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--clean-inlier-ratio", type=_ratio_or_none, default=0.6,
+                   help="the clean-input shortcut: PoseLib alone answers a pair whose matches "
+                        "already have this inlier ratio (default 0.6; 'none': the network "
+                        "verifies every pair)")
+
+
+def _ratio_or_none(text: str) -> float | None:
+    if text.lower() == "none":
+        return None
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number in (0, 1] or 'none', got "
+                                         f"{text!r}") from None
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -76,7 +90,7 @@ def main(argv: list[str]) -> int:
                 resume=args.resume, workers=args.workers, ray_address=args.ray_address,
                 threshold=args.threshold, uncalibrated=args.uncalibrated, weights=args.weights,
                 batch_pairs=args.batch_pairs, threads=args.threads,
-                progress=not args.no_progress)
+                progress=not args.no_progress, clean_inlier_ratio=args.clean_inlier_ratio)
             print(json.dumps(summary, indent=1))
             return 0
         from bclfilter.colmap.reconstruct import reconstruct
@@ -89,7 +103,7 @@ def main(argv: list[str]) -> int:
             overlap=args.overlap, min_inliers=args.min_inliers, threshold=args.threshold,
             workers=args.workers, ray_address=args.ray_address, weights=args.weights,
             threads=args.threads, num_threads=args.num_threads, seed=args.seed,
-            overwrite=args.overwrite,
+            overwrite=args.overwrite, clean_inlier_ratio=args.clean_inlier_ratio,
             progress=not args.no_progress)
     except (MissingExtraError, ValueError, TypeError) as exc:
         print(f"bclfilter colmap: {exc}", file=sys.stderr)

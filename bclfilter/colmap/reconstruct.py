@@ -86,7 +86,8 @@ def reconstruct(image_dir: str | os.PathLike, out_dir: str | os.PathLike, *,
                 threshold: float = 1.0, workers: int = 0, ray_address: str | None = None,
                 weights=None, threads: int | None = None, num_threads: int = -1,
                 seed: int = 0, overwrite: bool = False, progress: bool = True,
-                auto: AutoConfig = AutoConfig(), focal: FocalConfig = FocalConfig()) -> dict:
+                auto: AutoConfig = AutoConfig(), focal: FocalConfig = FocalConfig(),
+                clean_inlier_ratio: float | None = 0.6) -> dict:
     """Reconstruct cameras and points from the photos in ``image_dir`` into ``out_dir``.
 
     Args:
@@ -105,8 +106,8 @@ def reconstruct(image_dir: str | os.PathLike, out_dir: str | os.PathLike, *,
             cameras with COLMAP's focal guess), ``"two-pass"``, ``"bougnoux"`` (module
             docstring) or ``"colmap"`` (COLMAP's own, for comparison).
         max_image_size, max_num_features: SIFT extraction.
-        min_inliers, threshold, workers, ray_address, weights, threads: of
-            ``verify_database``.
+        min_inliers, threshold, workers, ray_address, weights, threads, clean_inlier_ratio:
+            of ``verify_database``.
         num_threads: COLMAP's threads (-1: all). seed: COLMAP's random seed.
         progress: progress bar of the verification.
         auto: the trust test of ``verification="two-pass"``'s first-pass intrinsics.
@@ -200,7 +201,8 @@ def reconstruct(image_dir: str | os.PathLike, out_dir: str | os.PathLike, *,
         return dict(pycolmap.incremental_mapping(db_path, image_dir, into, options=mapping))
 
     verify = dict(min_inliers=min_inliers, workers=workers, ray_address=ray_address,
-                  threshold=threshold, weights=weights, threads=threads, progress=progress)
+                  threshold=threshold, weights=weights, threads=threads, progress=progress,
+                  clean_inlier_ratio=clean_inlier_ratio)
     summary, intrinsics = None, None
     t = time.perf_counter()
     if ran == "bclfilter":

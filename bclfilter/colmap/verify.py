@@ -159,7 +159,7 @@ def verify_database(db_path: str | os.PathLike, min_inliers: int = 15,
                     threshold: float = 1.0, prob: float = 0.9999, max_iters: int = 10000,
                     uncalibrated: str = "approx", weights=None, device=None,
                     threads: int | None = None, batch_pairs: int = 16, progress: bool = True,
-                    _fault: dict | None = None) -> dict:
+                    clean_inlier_ratio: float | None = 0.6, _fault: dict | None = None) -> dict:
     """Verify the matched pairs of a COLMAP database with bclfilter; write two-view geometries.
 
     Args:
@@ -178,11 +178,15 @@ def verify_database(db_path: str | os.PathLike, min_inliers: int = 15,
             in Ray workers, unchanged in-process).
         batch_pairs: pairs per batch (a Ray task; pairs of equal ``M`` in it share a forward).
         progress: show a progress bar (``tqdm``, pairs/s) on stderr.
+        clean_inlier_ratio: the clean-input shortcut (``PipelineConfig.clean_inlier_ratio``):
+            most of COLMAP's ratio-tested, cross-checked pairs take it (``docs/sfm.md``);
+            ``None`` runs the network on every pair.
         _fault: TESTING ONLY (``bclfilter.colmap.worker.VerifyOptions``).
 
     Returns:
         A dict: ``pairs`` (selected), ``skipped`` (resume), ``verified`` (rows written),
         ``calibrated`` / ``uncalibrated`` / ``degenerate`` (rows per config), ``fallbacks``,
+        ``clean_shortcut`` (pairs PoseLib answered without the network),
         ``duplicates_dropped``, ``seconds``, ``pairs_per_s``, ``workers``, ``batches``.
     """
     pycolmap = require_pycolmap()
@@ -197,9 +201,10 @@ def verify_database(db_path: str | os.PathLike, min_inliers: int = 15,
     opts = VerifyOptions(threshold=threshold, prob=prob, max_iters=max_iters,
                          min_inliers=min_inliers, uncalibrated=uncalibrated, weights=weights,
                          device=device, threads=threads if threads or not distributed else 1,
-                         fault=_fault)
+                         clean_inlier_ratio=clean_inlier_ratio, fault=_fault)
     summary = {"pairs": 0, "skipped": 0, "verified": 0, "calibrated": 0, "uncalibrated": 0,
-               "degenerate": 0, "fallbacks": 0, "duplicates_dropped": 0, "seconds": 0.0,
+               "degenerate": 0, "fallbacks": 0, "clean_shortcut": 0, "duplicates_dropped": 0,
+               "seconds": 0.0,
                "pairs_per_s": 0.0, "workers": int(workers) if not ray_address else ray_address,
                "batches": 0}
     db = pycolmap.Database.open(str(db_path))
@@ -248,6 +253,7 @@ def verify_database(db_path: str | os.PathLike, min_inliers: int = 15,
                     summary["verified"] += 1
                     summary[r["config"].lower()] += 1
                     summary["fallbacks"] += bool(r["note"] and "fallback" in r["note"])
+                    summary["clean_shortcut"] += bool(r.get("clean"))
             summary["batches"] += 1
             if bar is not None:
                 bar.update(len(results))

@@ -23,6 +23,8 @@ from typing import Sequence
 
 import numpy as np
 
+from bclfilter.pipeline.config import PipelineConfig
+
 __all__ = ["VerifyOptions", "verify_batch", "fundamental_from_essential"]
 
 #: Fewest matches the estimators accept at all (the five-point minimum).
@@ -35,7 +37,7 @@ _FILTERS: dict = {}
 def VerifyOptions(*, threshold: float = 1.0, prob: float = 0.9999, max_iters: int = 10000,
                   min_inliers: int = 15, uncalibrated: str = "approx", weights=None,
                   device=None, threads: int | None = None, batch_size: int = 16,
-                  fault: dict | None = None) -> dict:
+                  clean_inlier_ratio: float | None = 0.6, fault: dict | None = None) -> dict:
     """The options every batch is verified with, as a plain (picklable) dict.
 
     Args:
@@ -49,6 +51,8 @@ def VerifyOptions(*, threshold: float = 1.0, prob: float = 0.9999, max_iters: in
         weights, device: of the ``BCLFilter`` (default: shipped weights, CPU).
         threads: ``torch.set_num_threads`` in the process that verifies (``None``: unchanged).
         batch_size: most pairs per network forward (pairs of equal ``M`` share one).
+        clean_inlier_ratio: the pipeline's clean-input shortcut (``PipelineConfig``; ``None``:
+            the network verifies every pair).
         fault: TESTING ONLY: ``{"batch": i, "marker": path}`` makes the process verifying
             batch ``i`` exit abruptly the first time (when ``marker`` does not exist yet).
     """
@@ -61,16 +65,20 @@ def VerifyOptions(*, threshold: float = 1.0, prob: float = 0.9999, max_iters: in
     return {"threshold": float(threshold), "prob": float(prob), "max_iters": int(max_iters),
             "min_inliers": int(min_inliers), "uncalibrated": uncalibrated,
             "weights": None if weights is None else str(weights), "device": device,
-            "threads": threads, "batch_size": int(batch_size), "fault": fault}
+            "threads": threads, "batch_size": int(batch_size),
+            "clean_inlier_ratio": PipelineConfig(clean_inlier_ratio=clean_inlier_ratio)
+            .clean_inlier_ratio, "fault": fault}
 
 
 def _filter(opts: dict):
-    key = (opts["weights"], opts["device"], opts["batch_size"])
+    clean = opts.get("clean_inlier_ratio", 0.6)
+    key = (opts["weights"], opts["device"], opts["batch_size"], clean)
     if key not in _FILTERS:
         from bclfilter.api.core import BCLFilter
 
         _FILTERS[key] = BCLFilter(weights=opts["weights"], device=opts["device"],
-                                  batch_size=opts["batch_size"])
+                                  batch_size=opts["batch_size"],
+                                  config=PipelineConfig(clean_inlier_ratio=clean))
     return _FILTERS[key]
 
 
@@ -159,11 +167,13 @@ def _verify_batch(payload: Sequence[dict], opts: dict) -> list[dict]:
                 continue
             E = E[:3]  # one solution (the API returns the best first)
             calibrated = bool(p["calibrated"])
+            sel = info.get("selection") or {}
             results[i] = {"pair_id": p["pair_id"],
                           "config": "CALIBRATED" if calibrated else "UNCALIBRATED",
                           "E": E if calibrated else None,
                           "F": fundamental_from_essential(E, p["K1"], p["K2"]),
                           "inliers": mask.reshape(-1).astype(bool),
+                          "clean": str(sel.get("reason", "")).startswith("clean input"),
                           "note": note if calibrated else
                           "uncalibrated: bclfilter with the camera's approximate intrinsics"
                           + (f"; {note}" if note else "")}

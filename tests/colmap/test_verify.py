@@ -184,3 +184,29 @@ def test_cli_verify(db, capsys):
     assert cli_main(["colmap", "verify", "--database", str(db), "--resume",
                      "--no-progress", "--threads", "1"]) == 0
     assert '"skipped": 6' in capsys.readouterr().out
+
+
+def test_clean_shortcut_answers_cross_checked_pairs_and_can_be_turned_off(db, tmp_path):
+    on = verify_database(db, progress=False)
+    rows_on = {k: (int(g.config), len(g.inlier_matches)) for k, g in read_rows(db).items()}
+    other = tmp_path / "off.db"
+    shutil.copy(db, other)
+    off = verify_database(other, progress=False, clean_inlier_ratio=None, resume=False)
+    # COLMAP's ratio-tested, cross-checked matches of neighbouring views are clean
+    assert on["clean_shortcut"] >= 1 and off["clean_shortcut"] == 0
+    assert on["verified"] == off["verified"] == 6
+    rows_off = {k: (int(g.config), len(g.inlier_matches)) for k, g in read_rows(other).items()}
+    assert {k: c for k, (c, _) in rows_on.items()} == {k: c for k, (c, _) in rows_off.items()}
+    with pytest.raises(ValueError, match="clean_inlier_ratio"):
+        verify_database(db, progress=False, clean_inlier_ratio=1.5)
+
+
+def test_cli_clean_inlier_ratio_flag(db, capsys):
+    import json
+
+    assert cli_main(["colmap", "verify", "--database", str(db), "--no-progress", "--threads",
+                     "1", "--clean-inlier-ratio", "none"]) == 0
+    assert json.loads(capsys.readouterr().out)["clean_shortcut"] == 0
+    with pytest.raises(SystemExit):
+        cli_main(["colmap", "verify", "--database", str(db), "--clean-inlier-ratio", "most"])
+    assert "expected a number in (0, 1] or 'none'" in capsys.readouterr().err
