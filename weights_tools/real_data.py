@@ -339,11 +339,18 @@ def build_scene(scene: str | Path, *, filters: FilterConfig = FilterConfig(),
     return summary
 
 
-#: Matching styles of the training pairs: (name, Lowe ratio or None, mutual only).
-STYLES = {"nn": (None, False), "ratio": (0.8, False), "mutual": (None, True)}
+#: Matching styles of the training pairs: name -> (features, matcher, keypoints per image).
+#: ``None`` keypoints: ``export_pairs``'s ``n_features``. The learned ones need the
+#: ``learned`` extra (DISK, LightGlue; ALIKED also a torchvision built for the torch).
+STYLES = {"nn": ("sift", "nn", None), "ratio": ("sift", "ratio", None),
+          "mutual": ("sift", "mutual", None), "disk-mutual": ("disk", "mutual", 2048),
+          "disk-lightglue": ("disk", "lightglue", 2048),
+          "aliked-mutual": ("aliked", "mutual", 2048),
+          "aliked-lightglue": ("aliked", "lightglue", 2048)}
 
 
-def export_pairs(scenes, out: str | Path, *, styles=tuple(STYLES), n_features: int = 2000,
+def export_pairs(scenes, out: str | Path, *, styles=("nn", "ratio", "mutual"),
+                 n_features: int = 2000,
                  cache_directory=None) -> dict[str, int]:
     """The covisible pairs of built scenes, matched in each style, as an OANet-layout HDF5
     file for ``weights_tools.train --h5`` (labels: ``ys`` under the SfM pose).
@@ -362,9 +369,10 @@ def export_pairs(scenes, out: str | Path, *, styles=tuple(STYLES), n_features: i
     records, counts = [], {}
     for scene in scenes:
         for style in styles:
-            ratio, mutual = STYLES[style]
-            suite = load_images_suite(str(scene), gaps=COVISIBLE, ratio=ratio, mutual=mutual,
-                                      n_features=n_features, cache_directory=cache_directory)
+            features, matcher, n = STYLES[style]
+            suite = load_images_suite(str(scene), gaps=COVISIBLE, features=features,
+                                      matcher=matcher, n_features=n or n_features,
+                                      cache_directory=cache_directory)
             for q in suite:
                 records.append(PairRecord(
                     xs=q.xs, ys=q.ys, R=q.R, t=q.t, ratios=q.ratios, mutuals=q.mutuals,
@@ -393,7 +401,8 @@ def main(argv: list[str] | None = None) -> int:
     xp = sub.add_parser("export", help="built scenes' pairs, matched, as OANet HDF5 for training")
     xp.add_argument("scenes", nargs="+", type=Path)
     xp.add_argument("--out", required=True, type=Path)
-    xp.add_argument("--styles", default=",".join(STYLES), help="comma list of nn,ratio,mutual")
+    xp.add_argument("--styles", default="nn,ratio,mutual",
+                    help=f"comma list of {','.join(STYLES)} (default: the three SIFT ones)")
     args = ap.parse_args(argv)
     if args.cmd == "extract":
         src = load_sources()[args.source]

@@ -124,20 +124,27 @@ def test_pinhole_cameras_move_the_principal_point_to_opencvs_convention():
         rd.pinhole_cameras(_Rec({1: _Image("a.jpg", R, np.zeros(3))}, model="SIMPLE_RADIAL"))
 
 
-def test_export_writes_every_style_with_the_suites_labels(tmp_path):
-    from bclfilter.bench.hdf5 import read_pairs
+def _mini_scene(tmp_path, names=("0000.jpg", "0001.jpg", "0002.jpg")):
+    """Shipped Strecha images as a built scene (cameras.json, pairs.json of neighbours)."""
     from bclfilter.bench.images import strecha_mini_dir
 
     src = strecha_mini_dir() / "fountain-P11"
     scene = tmp_path / "s"
     scene.mkdir()
     cams = json.loads((src / "cameras.json").read_text())["cameras"]
-    keep = {k: v for k, v in cams.items() if k in ("0000.jpg", "0001.jpg", "0002.jpg")}
+    keep = {k: v for k, v in cams.items() if k in names}
     for name in keep:
         (scene / name).write_bytes((src / name).read_bytes())
     (scene / "cameras.json").write_text(json.dumps({"cameras": keep}))
     (scene / "pairs.json").write_text(json.dumps(
-        {"pairs": [{"images": ["0000.jpg", "0001.jpg"]}, {"images": ["0001.jpg", "0002.jpg"]}]}))
+        {"pairs": [{"images": [a, b]} for a, b in zip(names, names[1:])]}))
+    return scene, keep
+
+
+def test_export_writes_every_style_with_the_suites_labels(tmp_path):
+    from bclfilter.bench.hdf5 import read_pairs
+
+    scene, keep = _mini_scene(tmp_path)
     out = tmp_path / "train.hdf5"
     counts = rd.export_pairs([scene], out, styles=("nn", "ratio"), n_features=500,
                              cache_directory=tmp_path / "cache")
@@ -151,3 +158,19 @@ def test_export_writes_every_style_with_the_suites_labels(tmp_path):
     assert 0.05 < np.mean(nn.ys < 1e-4) < 0.95                  # labels under the true pose
     with pytest.raises(ValueError, match="style"):
         rd.export_pairs([scene], out, styles=("lightglue",))
+
+
+def test_export_learned_styles_disk_mutual_and_lightglue(tmp_path):
+    from bclfilter.bench.hdf5 import read_pairs
+    from tests.helpers import skip_without_learned
+
+    skip_without_learned("disk", lightglue=True)
+    scene, _ = _mini_scene(tmp_path, names=("0000.jpg", "0001.jpg"))
+    out = tmp_path / "learned.hdf5"
+    counts = rd.export_pairs([scene], out, styles=("disk-mutual", "disk-lightglue"),
+                             cache_directory=tmp_path / "cache")
+    assert counts == {"s/disk-mutual": 1, "s/disk-lightglue": 1}
+    mutual, glue = read_pairs(out)
+    assert 50 < mutual.num_points <= 2048 and 50 < glue.num_points <= 2048
+    # LightGlue's matches of a neighbouring view are cleaner than mutual nearest neighbours
+    assert np.mean(glue.ys < 1e-4) > np.mean(mutual.ys < 1e-4) > 0.2
