@@ -13,7 +13,10 @@ out of the error), in the ground truth's units (metres).
 
 Verifications: ``colmap``, ``bclfilter`` (one pass), ``auto`` (the default of
 ``reconstruct``), ``two-pass`` (COLMAP's pass estimates the intrinsics, then bclfilter's) and
-``two-pass-fixed`` (``two-pass`` whose second mapping keeps those intrinsics fixed). The
+``two-pass-fixed`` (``two-pass`` whose second mapping keeps those intrinsics fixed),
+``two-pass-nopp`` (``two-pass`` whose first mapping keeps the principal point at the image
+centre), ``bougnoux`` and ``colmap-pp`` (COLMAP's own, its mapper estimating the principal
+point). The
 table also gives the largest model's mean focal length over the true one and the wall time
 of the whole reconstruction.
 
@@ -92,10 +95,16 @@ def run_scene(folder: Path, verification: str, calibration: str, work: Path, arg
         from bclfilter.colmap.reconstruct import AutoConfig
 
         kw["auto"] = AutoConfig(refine_intrinsics=False)
+    if verification == "colmap-pp":  # COLMAP's own, its mapper estimating the principal point
+        kw["refine_principal_point"] = True
+    if verification == "two-pass-nopp":  # the first pass keeps the principal point fixed
+        from bclfilter.colmap.reconstruct import AutoConfig
+
+        kw["auto"] = AutoConfig(refine_principal_point=False)
     t = time.perf_counter()
     res = reconstruct(images, work / f"out_{verification}",
-                      verification="two-pass" if verification == "two-pass-fixed"
-                      else verification,
+                      verification="two-pass" if verification.startswith("two-pass")
+                      else "colmap" if verification == "colmap-pp" else verification,
                       num_threads=args.threads, seed=args.seed, threshold=args.threshold,
                       progress=False, overwrite=True, **kw)
     total = time.perf_counter() - t
@@ -162,7 +171,8 @@ def main(argv=None) -> int:
     root = Path(args.root)
     work_root = Path(args.work) if args.work else Path(tempfile.mkdtemp(prefix="colmap_eval_"))
     rows = []
-    learned = {"bclfilter", "auto", "two-pass", "two-pass-fixed", "bougnoux"} & set(
+    learned = {"bclfilter", "auto", "two-pass", "two-pass-fixed", "two-pass-nopp",
+               "bougnoux"} & set(
         args.verifications.split(","))
     weights = weights_record() if learned else None
     for scene in args.scenes.split(","):

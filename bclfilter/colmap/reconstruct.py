@@ -13,19 +13,22 @@ the matcher instead. The output is a normal COLMAP project: ``OUT/database.db`` 
 ``OUT/sparse/0, 1, ...`` (``cameras.bin``, ``images.bin``, ``points3D.bin``), largest model first.
 
 ``verification="auto"`` (the default) is ``"bclfilter"`` when every camera has a prior focal
-length (given or from EXIF), and COLMAP's own verification otherwise: without intrinsics
-BCLNet sees coordinates skewed by COLMAP's focal guess (``1.2 * max(w, h)``, often 20-40 %
-off), and no way of estimating them first has yet made bclfilter's verification as accurate
-as COLMAP's on every validation scene (``docs/sfm.md``); ``result["note"]`` says which ran.
+length (given or from EXIF), and ``"two-pass"`` otherwise: without intrinsics BCLNet would
+see coordinates skewed by COLMAP's guesses (focal ``1.2 * max(w, h)``, often 20-40 % off;
+principal point at the image centre, a few pixels off), so they are estimated first
+(``docs/sfm.md`` has the measurements); ``result["note"]`` says which ran.
 
-``verification="two-pass"`` is the best of those ways: COLMAP's verification and mapping
-first (``OUT/pass1/``), whose bundle adjustment estimates each camera's intrinsics; a camera
-registered in at least ``AutoConfig.min_images`` images with plausible parameters gets them
-as its prior in the database, bclfilter verifies every pair of two such cameras again (a
-pair it rejects that COLMAP had accepted keeps COLMAP's row), and the mapper runs a second
-time. A camera that fails the test keeps COLMAP's verification for its pairs;
-``result["intrinsics"]`` (and ``OUT/intrinsics.json``) says, camera by camera, which happened
-and why.
+``verification="two-pass"``: COLMAP verifies every pair. Each camera's focal length is then
+pooled from the raw matches by Bougnoux's formula (``bclfilter.colmap.intrinsics``), only as
+a test: where the pairs disagree the views' geometry is too weak to self-calibrate, and the
+camera keeps COLMAP's guess and rows. COLMAP's mapping runs (``OUT/pass1/``) with its bundle
+adjustment estimating focal length, distortion and principal point; a camera that passed the
+test, is registered in at least ``AutoConfig.min_images`` images and has plausible
+parameters gets them as its prior in the database, bclfilter verifies every pair of two such
+cameras again (a pair it rejects that COLMAP had accepted keeps COLMAP's row), and the mapper
+runs a second time. ``result["intrinsics"]`` (and ``OUT/intrinsics.json``) says, camera by
+camera, which happened and why. Where no camera passes, the first mapping is skipped and the
+result is COLMAP's own.
 
 ``verification="bougnoux"`` needs no first mapping: COLMAP verifies every pair, then each
 camera's focal length is pooled from the raw matches' fundamental matrices
@@ -76,6 +79,13 @@ class AutoConfig:
     #: The second mapping refines the adopted intrinsics again in its bundle adjustments
     #: (``False``: they stay fixed at the first pass's values).
     refine_intrinsics: bool = True
+    #: The first pass's bundle adjustments also estimate the principal point (COLMAP keeps
+    #: it at the image centre by default), which bclfilter's essential matrices depend on:
+    #: at a principal point 5-6 px off they keep a biased 1 px inlier set (docs/sfm.md).
+    refine_principal_point: bool = True
+    #: A first-pass principal point further than this share of the image side from the
+    #: centre is not trusted.
+    max_principal_offset: float = 0.1
 
 
 def reconstruct(image_dir: str | os.PathLike, out_dir: str | os.PathLike, *,
@@ -87,7 +97,8 @@ def reconstruct(image_dir: str | os.PathLike, out_dir: str | os.PathLike, *,
                 weights=None, threads: int | None = None, num_threads: int = -1,
                 seed: int = 0, overwrite: bool = False, progress: bool = True,
                 auto: AutoConfig = AutoConfig(), focal: FocalConfig = FocalConfig(),
-                clean_inlier_ratio: float | None = 0.6) -> dict:
+                clean_inlier_ratio: float | None = 0.6,
+                refine_principal_point: bool = False) -> dict:
     """Reconstruct cameras and points from the photos in ``image_dir`` into ``out_dir``.
 
     Args:
@@ -112,6 +123,8 @@ def reconstruct(image_dir: str | os.PathLike, out_dir: str | os.PathLike, *,
         progress: progress bar of the verification.
         auto: the trust test of ``verification="two-pass"``'s first-pass intrinsics.
         focal: the trust test of ``verification="bougnoux"``'s pooled focal lengths.
+        refine_principal_point: the final mapping's bundle adjustments also estimate the
+            principal point (COLMAP's ``ba_refine_principal_point``; off in COLMAP).
 
     Returns:
         ``{"reconstructions": {k: pycolmap.Reconstruction}, "database": Path, "sparse": Path,
@@ -163,14 +176,17 @@ def reconstruct(image_dir: str | os.PathLike, out_dir: str | os.PathLike, *,
     seconds["extract"] = time.perf_counter() - t
 
     with pycolmap.Database.open(str(db_path)) as db:
-        calibrated = all(c.has_prior_focal_length for c in db.read_all_cameras())
+        cams = db.read_all_cameras()
+        calibrated = all(c.has_prior_focal_length for c in cams)
+        calibrated_ids = {int(c.camera_id) for c in cams if c.has_prior_focal_length}
+        n_cameras = len(cams)
     ran, note = verification, None
     if verification == "auto":
-        ran = "bclfilter" if calibrated else "colmap"
+        ran = "bclfilter" if calibrated else "two-pass"
         note = ("every camera has a prior focal length: bclfilter's verification" if calibrated
-                else "a camera has no prior focal length: COLMAP's own verification (give "
-                     "the intrinsics, e.g. --camera-params, for bclfilter's; or try "
-                     "--verification two-pass)")
+                else "a camera has no prior focal length: two-pass (COLMAP's verification and "
+                     "mapping estimate the intrinsics where the pairs' focal lengths agree, "
+                     "then bclfilter verifies with them)")
 
     t = time.perf_counter()
     matching = pycolmap.FeatureMatchingOptions()
@@ -189,11 +205,13 @@ def reconstruct(image_dir: str | os.PathLike, out_dir: str | os.PathLike, *,
                                   verification_options=geometry, device=pycolmap.Device.cpu)
     seconds["match"] = time.perf_counter() - t
 
-    def mapping_pass(into: Path, refine_intrinsics: bool = True) -> dict:
+    def mapping_pass(into: Path, refine_intrinsics: bool = True,
+                     refine_principal_point: bool = False) -> dict:
         mapping = pycolmap.IncrementalPipelineOptions()
         mapping.num_threads = num_threads
         mapping.random_seed = seed
         mapping.min_num_matches = min_inliers
+        mapping.ba_refine_principal_point = refine_principal_point
         if not refine_intrinsics:
             mapping.ba_refine_focal_length = False
             mapping.ba_refine_principal_point = False
@@ -208,13 +226,24 @@ def reconstruct(image_dir: str | os.PathLike, out_dir: str | os.PathLike, *,
     if ran == "bclfilter":
         summary = verify_database(db_path, **verify)
     elif ran == "two-pass":
-        pass1 = out_dir / "pass1"
-        shutil.rmtree(pass1, ignore_errors=True)
-        pass1.mkdir()
-        t1 = time.perf_counter()
-        first = mapping_pass(pass1)
-        seconds["pass1_map"] = time.perf_counter() - t1
-        intrinsics = _adopt_intrinsics(pycolmap, db_path, first, auto)
+        # self-calibration is as weak as the pairs' geometry: where Bougnoux's focal lengths
+        # scatter (near-degenerate motion), the principal point does not come out either
+        with pycolmap.Database.open(str(db_path)) as db:
+            refuse = {c: e for c, e in estimate_focals(db, focal).items()
+                      if not (e["trusted"] or c in calibrated_ids)}
+        seconds["estimate"] = time.perf_counter() - t
+        first = {}
+        if len(refuse) < n_cameras:
+            pass1 = out_dir / "pass1"
+            shutil.rmtree(pass1, ignore_errors=True)
+            pass1.mkdir()
+            t1 = time.perf_counter()
+            first = mapping_pass(pass1, refine_principal_point=auto.refine_principal_point)
+            seconds["pass1_map"] = time.perf_counter() - t1
+        intrinsics = _adopt_intrinsics(pycolmap, db_path, first, auto, refused={
+            c: f"self-calibration refused: {e['reason']}" for c, e in refuse.items()})
+        if note is not None and not any(v["source"] == "pass1" for v in intrinsics.values()):
+            note += "; no camera passed, so COLMAP's own verification stands"
         (out_dir / "intrinsics.json").write_text(json.dumps(
             {str(k): v for k, v in intrinsics.items()}, indent=1))
         pairs = _pairs_of_cameras(pycolmap, db_path, {c for c, v in intrinsics.items()
@@ -241,17 +270,21 @@ def reconstruct(image_dir: str | os.PathLike, out_dir: str | os.PathLike, *,
     seconds["verify"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    recs = mapping_pass(sparse, refine_intrinsics=ran != "two-pass" or auto.refine_intrinsics)
+    recs = mapping_pass(sparse, refine_intrinsics=ran != "two-pass" or auto.refine_intrinsics,
+                        refine_principal_point=refine_principal_point)
     seconds["map"] = time.perf_counter() - t
     return {"reconstructions": recs, "database": db_path, "sparse": sparse,
             "verify": summary, "verification": ran, "intrinsics": intrinsics, "note": note,
             "seconds": seconds}
 
 
-def _adopt_intrinsics(pycolmap, db_path: Path, models: dict, auto: AutoConfig) -> dict:
+def _adopt_intrinsics(pycolmap, db_path: Path, models: dict, auto: AutoConfig,
+                      refused: dict | None = None) -> dict:
     """Per camera of the database: adopt the first pass's bundle-adjusted parameters as its
-    prior (``has_prior_focal_length``) where ``auto`` trusts them; say why not elsewhere."""
+    prior (``has_prior_focal_length``) where ``auto`` trusts them; say why not elsewhere.
+    ``refused``: camera id -> reason, cameras that keep their parameters whatever the pass."""
     best = max(models.values(), key=lambda r: r.num_reg_images(), default=None)
+    refused = refused or {}
     out = {}
     with pycolmap.Database.open(str(db_path)) as db:
         for cam in db.read_all_cameras():
@@ -260,7 +293,15 @@ def _adopt_intrinsics(pycolmap, db_path: Path, models: dict, auto: AutoConfig) -
                 1 for im in best.images.values() if im.camera_id == cid and im.has_pose)
             entry = {"source": "colmap", "registered_images": seen, "model": cam.model.name,
                      "params": [float(v) for v in cam.params], "guess": True}
-            if seen < auto.min_images:
+            pp_off = None
+            if best is not None and cid in best.cameras:
+                est = best.cameras[cid]
+                pp = [est.params[i] for i in est.principal_point_idxs()]
+                pp_off = max(abs(pp[0] - cam.width / 2) / cam.width,
+                             abs(pp[1] - cam.height / 2) / cam.height)
+            if cid in refused:
+                entry["reason"] = refused[cid]
+            elif seen < auto.min_images:
                 entry["reason"] = (f"registered in {seen} image(s) of the first pass's largest "
                                    f"model (fewer than {auto.min_images})")
             else:
@@ -269,6 +310,10 @@ def _adopt_intrinsics(pycolmap, db_path: Path, models: dict, auto: AutoConfig) -
                                         auto.max_extra_param):
                     entry["reason"] = (f"implausible first-pass parameters "
                                        f"{[round(float(v), 4) for v in est.params]}")
+                elif pp_off is not None and pp_off > auto.max_principal_offset:
+                    entry["reason"] = (f"first-pass principal point {pp_off:.1%} of the image "
+                                       f"from its centre (more than "
+                                       f"{auto.max_principal_offset:.0%})")
                 else:
                     cam.params = est.params
                     cam.has_prior_focal_length = True

@@ -94,22 +94,37 @@ def _gt_focal(scene: str) -> float:
     return float(np.asarray(next(iter(cams.values()))["K"])[0, 0])
 
 
-def test_auto_without_intrinsics_is_colmaps_verification_and_says_so(tmp_path):
+def test_auto_without_intrinsics_self_calibrates_only_where_the_pairs_agree(tmp_path):
+    from bclfilter.colmap.intrinsics import FocalConfig
+
+    # no camera passes the agreement test: no first mapping, COLMAP's rows stand, and it says so
     res = reconstruct(_four_images(tmp_path), tmp_path / "out", single_camera=True,
-                      max_num_features=1024, num_threads=1, threads=1, progress=False)
-    assert res["verification"] == "colmap" and res["verify"] is None
-    assert "no prior focal length" in res["note"] and "two-pass" in res["note"]
+                      max_num_features=1024, num_threads=1, threads=1, progress=False,
+                      focal=FocalConfig(min_estimates=1000))
+    assert res["verification"] == "two-pass" and res["verify"] is None
+    assert "no prior focal length" in res["note"] and "no camera passed" in res["note"]
+    assert "pass1_map" not in res["seconds"]
+    (entry,) = res["intrinsics"].values()
+    assert entry["source"] == "colmap" and "self-calibration refused" in entry["reason"]
     assert len(read_rows(tmp_path / "out" / "database.db")) == 6
 
 
 @pytest.mark.slow
 def test_two_pass_adopts_the_first_pass_focal(tmp_path):
     out = tmp_path / "out"
+    from bclfilter.colmap.intrinsics import FocalConfig
+
     res = reconstruct(_four_images(tmp_path), out, single_camera=True, max_num_features=1024,
-                      num_threads=1, threads=1, progress=False, verification="two-pass")
+                      num_threads=1, threads=1, progress=False,
+                      focal=FocalConfig(min_estimates=6))          # auto: two-pass here
     assert res["verification"] == "two-pass"
     (cid, entry), = res["intrinsics"].items()
     assert entry["source"] == "pass1" and entry["registered_images"] == 4
+    # the principal point was estimated too, and lies near the true one (507.1, 335.9 at
+    # 1024 px in COLMAP's convention; these 640 px images: the shipped K)
+    K = np.asarray(json.loads((STRECHA / "fountain-P11" / "cameras.json").read_text())
+                   ["cameras"]["0003.jpg"]["K"])
+    assert abs(entry["params"][1] - (K[0, 2] + 0.5)) < abs(320 - (K[0, 2] + 0.5)) + 3
     # COLMAP's guess is 1.2 * max(w, h); the first pass's bundle adjustment is near the truth
     assert abs(entry["params"][0] / _gt_focal("fountain-P11") - 1) < 0.05
     with pycolmap.Database.open(str(out / "database.db")) as db:
@@ -126,9 +141,12 @@ def test_two_pass_adopts_the_first_pass_focal(tmp_path):
 def test_two_pass_keeps_colmaps_verification_for_a_camera_it_cannot_trust(tmp_path):
     from bclfilter.colmap.reconstruct import AutoConfig
 
+    from bclfilter.colmap.intrinsics import FocalConfig
+
     res = reconstruct(_four_images(tmp_path), tmp_path / "out", single_camera=True,
                       max_num_features=1024, num_threads=1, threads=1, progress=False,
-                      verification="two-pass", auto=AutoConfig(min_images=5))
+                      verification="two-pass", auto=AutoConfig(min_images=5),
+                      focal=FocalConfig(min_estimates=6))
     (cid, entry), = res["intrinsics"].items()
     assert entry["source"] == "colmap" and entry["guess"]
     assert "fewer than 5" in entry["reason"]
@@ -165,7 +183,8 @@ def test_two_pass_keeps_colmaps_row_where_bclfilter_rejects_a_pair(tmp_path, mon
     monkeypatch.setattr(rc, "verify_database", reject_all)
     res = rc.reconstruct(_four_images(tmp_path), tmp_path / "out", single_camera=True,
                          max_num_features=1024, num_threads=1, threads=1, progress=False,
-                         verification="two-pass", auto=rc.AutoConfig(keep_colmap_pairs=keep))
+                         verification="two-pass", auto=rc.AutoConfig(keep_colmap_pairs=keep),
+                         focal=rc.FocalConfig(min_estimates=6))
     with pycolmap.Database.open(str(tmp_path / "out" / "database.db")) as db:
         configs = [db.read_two_view_geometry(i, j).config
                    for i in range(1, 5) for j in range(i + 1, 5)]
