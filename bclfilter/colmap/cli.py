@@ -64,9 +64,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--verification", choices=VERIFICATIONS,
                    default="auto",
                    help="auto (default): bclfilter where every camera has a prior focal "
-                        "length, else COLMAP's own; bclfilter: one pass, uncalibrated cameras "
+                        "length, else two-pass; bclfilter: one pass, uncalibrated cameras "
                         "with COLMAP's focal guess; two-pass: COLMAP's verification and "
-                        "mapping estimate the intrinsics, then bclfilter verifies with them; "
+                        "mapping estimate the intrinsics (principal point included) where the "
+                        "pairs' focal lengths agree, then bclfilter verifies with them; "
                         "bougnoux: focal lengths pooled from the raw matches' fundamental "
                         "matrices, then bclfilter verifies with them (one mapping); "
                         "colmap: COLMAP's own")
