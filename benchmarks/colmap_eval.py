@@ -106,7 +106,8 @@ def run_scene(folder: Path, verification: str, calibration: str, work: Path, arg
                       verification="two-pass" if verification.startswith("two-pass")
                       else "colmap" if verification == "colmap-pp" else verification,
                       num_threads=args.threads, seed=args.seed, threshold=args.threshold,
-                      progress=False, overwrite=True, **kw)
+                      progress=False, overwrite=True,
+                      clean_inlier_ratio=args.clean_inlier_ratio, **kw)
     total = time.perf_counter() - t
     recs = res["reconstructions"]
     row = {"scene": folder.name, "verification": verification, "calibration": calibration,
@@ -159,6 +160,9 @@ def main(argv=None) -> int:
     p.add_argument("--calibration", choices=("gt", "none", "pp"), default="gt",
                    help="pp: the true principal point with COLMAP's focal guess as the "
                         "prior (a diagnostic)")
+    p.add_argument("--clean-inlier-ratio", default="0.8",
+                   type=lambda v: None if v.lower() == "none" else float(v),
+                   help="bclfilter's clean-input shortcut in the verification ('none': off)")
     p.add_argument("--camera-model", default="SIMPLE_RADIAL",
                    help="COLMAP's model for --calibration none")
     p.add_argument("--threshold", type=float, default=1.0, help="bclfilter's, pixels")

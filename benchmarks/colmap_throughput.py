@@ -101,7 +101,7 @@ def main(argv=None) -> int:
     runs = [(int(v), c) for v in args.workers.split(",")
             for c in (args.clean.split(",") if int(v) == 0 else ["default"])]
     for w, clean in runs:
-        ratio = 0.6 if clean == "default" else None if clean == "none" else float(clean)
+        ratio = 0.8 if clean == "default" else None if clean == "none" else float(clean)
         startup = 0.0
         if w > 0:
             t = time.perf_counter()

@@ -23,9 +23,9 @@ def _verify_flags(p: argparse.ArgumentParser) -> None:
                    help="torch threads per worker (default: 1 in Ray workers, torch's own "
                         "in-process)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.add_argument("--clean-inlier-ratio", type=_ratio_or_none, default=0.6,
+    p.add_argument("--clean-inlier-ratio", type=_ratio_or_none, default=0.8,
                    help="the clean-input shortcut: PoseLib alone answers a pair whose matches "
-                        "already have this inlier ratio (default 0.6; 'none': the network "
+                        "already have this inlier ratio (default 0.8; 'none': the network "
                         "verifies every pair)")
 
 

@@ -97,7 +97,7 @@ def reconstruct(image_dir: str | os.PathLike, out_dir: str | os.PathLike, *,
                 weights=None, threads: int | None = None, num_threads: int = -1,
                 seed: int = 0, overwrite: bool = False, progress: bool = True,
                 auto: AutoConfig = AutoConfig(), focal: FocalConfig = FocalConfig(),
-                clean_inlier_ratio: float | None = 0.6,
+                clean_inlier_ratio: float | None = 0.8,
                 refine_principal_point: bool = False) -> dict:
     """Reconstruct cameras and points from the photos in ``image_dir`` into ``out_dir``.
 

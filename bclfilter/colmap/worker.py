@@ -37,7 +37,7 @@ _FILTERS: dict = {}
 def VerifyOptions(*, threshold: float = 1.0, prob: float = 0.9999, max_iters: int = 10000,
                   min_inliers: int = 15, uncalibrated: str = "approx", weights=None,
                   device=None, threads: int | None = None, batch_size: int = 16,
-                  clean_inlier_ratio: float | None = 0.6, fault: dict | None = None) -> dict:
+                  clean_inlier_ratio: float | None = 0.8, fault: dict | None = None) -> dict:
     """The options every batch is verified with, as a plain (picklable) dict.
 
     Args:
@@ -71,7 +71,7 @@ def VerifyOptions(*, threshold: float = 1.0, prob: float = 0.9999, max_iters: in
 
 
 def _filter(opts: dict):
-    clean = opts.get("clean_inlier_ratio", 0.6)
+    clean = opts.get("clean_inlier_ratio", 0.8)
     key = (opts["weights"], opts["device"], opts["batch_size"], clean)
     if key not in _FILTERS:
         from bclfilter.api.core import BCLFilter
