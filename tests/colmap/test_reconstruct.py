@@ -139,9 +139,8 @@ def test_two_pass_adopts_the_first_pass_focal(tmp_path):
 
 @pytest.mark.slow
 def test_two_pass_keeps_colmaps_verification_for_a_camera_it_cannot_trust(tmp_path):
-    from bclfilter.colmap.reconstruct import AutoConfig
-
     from bclfilter.colmap.intrinsics import FocalConfig
+    from bclfilter.colmap.reconstruct import AutoConfig
 
     res = reconstruct(_four_images(tmp_path), tmp_path / "out", single_camera=True,
                       max_num_features=1024, num_threads=1, threads=1, progress=False,
