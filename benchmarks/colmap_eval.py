@@ -160,8 +160,10 @@ def main(argv=None) -> int:
     p.add_argument("--calibration", choices=("gt", "none", "pp"), default="gt",
                    help="pp: the true principal point with COLMAP's focal guess as the "
                         "prior (a diagnostic)")
-    p.add_argument("--clean-inlier-ratio", default="0.8",
-                   type=lambda v: None if v.lower() == "none" else float(v),
+    from bclfilter.colmap.cli import ratio_or_none
+    from bclfilter.colmap.worker import CLEAN_INLIER_RATIO
+
+    p.add_argument("--clean-inlier-ratio", default=CLEAN_INLIER_RATIO, type=ratio_or_none,
                    help="bclfilter's clean-input shortcut in the verification ('none': off)")
     p.add_argument("--camera-model", default="SIMPLE_RADIAL",
                    help="COLMAP's model for --calibration none")

@@ -92,6 +92,8 @@ def main(argv=None) -> int:
     import ray
 
     from bclfilter.colmap import read_pairs_file, verify_database
+    from bclfilter.colmap.cli import ratio_or_none
+    from bclfilter.colmap.worker import CLEAN_INLIER_RATIO
 
     work = Path(args.work)
     work.mkdir(parents=True, exist_ok=True)
@@ -101,7 +103,7 @@ def main(argv=None) -> int:
     runs = [(int(v), c) for v in args.workers.split(",")
             for c in (args.clean.split(",") if int(v) == 0 else ["default"])]
     for w, clean in runs:
-        ratio = 0.8 if clean == "default" else None if clean == "none" else float(clean)
+        ratio = CLEAN_INLIER_RATIO if clean == "default" else ratio_or_none(clean)
         startup = 0.0
         if w > 0:
             t = time.perf_counter()

@@ -8,6 +8,7 @@ import sys
 
 from bclfilter.colmap._deps import MissingExtraError
 from bclfilter.colmap.reconstruct import VERIFICATIONS
+from bclfilter.colmap.worker import CLEAN_INLIER_RATIO
 
 
 def _verify_flags(p: argparse.ArgumentParser) -> None:
@@ -23,13 +24,14 @@ def _verify_flags(p: argparse.ArgumentParser) -> None:
                    help="torch threads per worker (default: 1 in Ray workers, torch's own "
                         "in-process)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.add_argument("--clean-inlier-ratio", type=_ratio_or_none, default=0.8,
+    p.add_argument("--clean-inlier-ratio", type=ratio_or_none, default=CLEAN_INLIER_RATIO,
                    help="the clean-input shortcut: PoseLib alone answers a pair whose matches "
-                        "already have this inlier ratio (default 0.8; 'none': the network "
-                        "verifies every pair)")
+                        f"already have this inlier ratio (default {CLEAN_INLIER_RATIO}; "
+                        "'none': the network verifies every pair)")
 
 
-def _ratio_or_none(text: str) -> float | None:
+def ratio_or_none(text: str) -> float | None:
+    """``--clean-inlier-ratio``'s value: a number, or ``None`` for ``"none"``."""
     if text.lower() == "none":
         return None
     try:

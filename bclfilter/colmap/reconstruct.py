@@ -51,6 +51,7 @@ import numpy as np
 from bclfilter.colmap._deps import require_pycolmap
 from bclfilter.colmap.intrinsics import FocalConfig, estimate_focals
 from bclfilter.colmap.verify import verify_database
+from bclfilter.colmap.worker import CLEAN_INLIER_RATIO
 
 __all__ = ["AutoConfig", "MATCHERS", "VERIFICATIONS", "reconstruct"]
 
@@ -97,7 +98,7 @@ def reconstruct(image_dir: str | os.PathLike, out_dir: str | os.PathLike, *,
                 weights=None, threads: int | None = None, num_threads: int = -1,
                 seed: int = 0, overwrite: bool = False, progress: bool = True,
                 auto: AutoConfig = AutoConfig(), focal: FocalConfig = FocalConfig(),
-                clean_inlier_ratio: float | None = 0.8,
+                clean_inlier_ratio: float | None = CLEAN_INLIER_RATIO,
                 refine_principal_point: bool = False) -> dict:
     """Reconstruct cameras and points from the photos in ``image_dir`` into ``out_dir``.
 

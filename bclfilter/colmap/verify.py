@@ -45,7 +45,7 @@ from typing import Iterable, Iterator, Sequence
 import numpy as np
 
 from bclfilter.colmap._deps import require_pycolmap
-from bclfilter.colmap.worker import VerifyOptions, verify_batch
+from bclfilter.colmap.worker import CLEAN_INLIER_RATIO, VerifyOptions, verify_batch
 
 __all__ = ["verify_database", "read_pairs_file", "ColmapVerificationWarning"]
 
@@ -159,7 +159,8 @@ def verify_database(db_path: str | os.PathLike, min_inliers: int = 15,
                     threshold: float = 1.0, prob: float = 0.9999, max_iters: int = 10000,
                     uncalibrated: str = "approx", weights=None, device=None,
                     threads: int | None = None, batch_pairs: int = 16, progress: bool = True,
-                    clean_inlier_ratio: float | None = 0.8, _fault: dict | None = None) -> dict:
+                    clean_inlier_ratio: float | None = CLEAN_INLIER_RATIO,
+                    _fault: dict | None = None) -> dict:
     """Verify the matched pairs of a COLMAP database with bclfilter; write two-view geometries.
 
     Args:
@@ -178,10 +179,10 @@ def verify_database(db_path: str | os.PathLike, min_inliers: int = 15,
             in Ray workers, unchanged in-process).
         batch_pairs: pairs per batch (a Ray task; pairs of equal ``M`` in it share a forward).
         progress: show a progress bar (``tqdm``, pairs/s) on stderr.
-        clean_inlier_ratio: the clean-input shortcut (``PipelineConfig.clean_inlier_ratio``)
-            at 0.8, above the pipeline's 0.6: many of COLMAP's ratio-tested, cross-checked
-            pairs take it, and at 0.8 the reconstructions kept their accuracy
-            (``docs/sfm.md``); ``None`` runs the network on every pair.
+        clean_inlier_ratio: the clean-input shortcut (``PipelineConfig.clean_inlier_ratio``),
+            by default ``worker.CLEAN_INLIER_RATIO`` (0.8), above the pipeline's 0.6: many of
+            COLMAP's ratio-tested, cross-checked pairs take it, and at 0.8 the reconstructions
+            kept their accuracy (``docs/sfm.md``); ``None`` runs the network on every pair.
         _fault: TESTING ONLY (``bclfilter.colmap.worker.VerifyOptions``).
 
     Returns:

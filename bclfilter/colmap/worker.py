@@ -27,6 +27,10 @@ from bclfilter.pipeline.config import PipelineConfig
 
 __all__ = ["VerifyOptions", "verify_batch", "fundamental_from_essential"]
 
+#: The clean-input shortcut's inlier ratio in SfM verification, above the pipeline's 0.6:
+#: at 0.8 the Strecha reconstructions kept their accuracy (docs/sfm.md, "Throughput").
+CLEAN_INLIER_RATIO = 0.8
+
 #: Fewest matches the estimators accept at all (the five-point minimum).
 MIN_POINTS = 5
 
@@ -37,7 +41,8 @@ _FILTERS: dict = {}
 def VerifyOptions(*, threshold: float = 1.0, prob: float = 0.9999, max_iters: int = 10000,
                   min_inliers: int = 15, uncalibrated: str = "approx", weights=None,
                   device=None, threads: int | None = None, batch_size: int = 16,
-                  clean_inlier_ratio: float | None = 0.8, fault: dict | None = None) -> dict:
+                  clean_inlier_ratio: float | None = CLEAN_INLIER_RATIO,
+                  fault: dict | None = None) -> dict:
     """The options every batch is verified with, as a plain (picklable) dict.
 
     Args:
@@ -71,7 +76,7 @@ def VerifyOptions(*, threshold: float = 1.0, prob: float = 0.9999, max_iters: in
 
 
 def _filter(opts: dict):
-    clean = opts.get("clean_inlier_ratio", 0.8)
+    clean = opts["clean_inlier_ratio"]
     key = (opts["weights"], opts["device"], opts["batch_size"], clean)
     if key not in _FILTERS:
         from bclfilter.api.core import BCLFilter

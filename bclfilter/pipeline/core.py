@@ -346,6 +346,8 @@ def estimate_normalized_batch(model: BCLNet | None, pairs: Sequence[tuple[np.nda
         priors: ``None`` or one ``(N_i,)`` bool mask (or ``None``) per pair: matches an
             independent filter accepts (AdaLAM on keypoint frames); where it accepts at least
             ``config.min_candidates``, the estimator sees only those.
+        qualities: ``None`` or one finite ``(N_i,)`` matcher confidence (or ``None``) per
+            pair (``estimate_normalized``'s ``quality``).
         config: the pipeline's tuning (default ``PipelineConfig()``).
     Returns:
         One ``PipelineResult`` per pair, in input order.
