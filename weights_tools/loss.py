@@ -70,6 +70,23 @@ def essential_loss(e_hat: torch.Tensor, virtual: torch.Tensor, margin: float = 0
     return torch.clamp(d, max=margin).mean()
 
 
+def distillation_loss(student: BCLNetOutput, teacher: BCLNetOutput) -> torch.Tensor:
+    """Binary cross-entropy of the student's first pruning module's two logit maps (w0, w1;
+    every input point, so both networks' outputs line up) against the teacher's
+    probabilities. A dense target for every point, where the ground truth only says in or
+    out; the later stages rank different kept sets in the two networks and are left to the
+    paper loss.
+
+    Args:
+        student, teacher: outputs for the same ``(B, N, 4)`` input.
+    Returns:
+        scalar, mean over both maps and all B * N entries.
+    """
+    terms = [F.binary_cross_entropy_with_logits(s, torch.sigmoid(t.detach()))
+             for s, t in zip(student.logits[:2], teacher.logits[:2])]
+    return sum(terms) / len(terms)
+
+
 @dataclass(frozen=True)
 class BCLNetLoss:
     """The paper's loss with its defaults (lambda = 0.5 after 20k of 500k iterations).

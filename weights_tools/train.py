@@ -50,7 +50,7 @@ from bclfilter.model import BCLNet, BCLNetConfig, from_official
 from bclfilter.model.compiled import compile_model, compile_supported
 from bclfilter.model.precision import PRECISIONS, autocast, resolve_precision
 from weights_tools.data.mix import MixConfig, sample_v2_batch
-from weights_tools.loss import BCLNetLoss
+from weights_tools.loss import BCLNetLoss, distillation_loss
 
 VAL_SEED = 900_001  # training draws from --seed; validation pairs from this disjoint seed
 COMPILE_MIN_ITERS = 1000  # --compile defaults to on from this run length (amortises compiling)
@@ -315,6 +315,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--batch", type=int, default=8)
     p.add_argument("--n", type=int, default=1000, help="correspondences per pair")
     p.add_argument("--clusters", type=int, default=150)
+    p.add_argument("--channels", type=int, default=128,
+                   help="a fresh model's width (BCLNetConfig.channels; the paper's 128)")
+    p.add_argument("--graph", choices=("per_conv", "shared"), default="per_conv",
+                   help="a fresh model's k-NN graphs (BCLNetConfig.graph): the paper's one per "
+                        "graph convolution, or one per pruning module (the fast model)")
+    p.add_argument("--teacher", default=None,
+                   help="weights (a path or a shipped name) of a network whose first "
+                        "pruning module's logits the model also learns "
+                        "(loss.distillation_loss), e.g. v2 for the fast model")
+    p.add_argument("--distill-weight", type=float, default=1.0,
+                   help="with --teacher: weight of the distillation term")
     p.add_argument("--eight-point", choices=("official", "conditioned"), default="official",
                    help="the network's eight-point (BCLNetConfig.eight_point); 'conditioned' "
                         "adds Hartley's weighted normalization (docs/decisions.md)")
@@ -481,7 +492,8 @@ def train(args: argparse.Namespace, group: ProcessGroup | None = None) -> dict:
     args.out.mkdir(parents=True, exist_ok=True)
     ckpt = torch.load(args.resume, map_location="cpu", weights_only=True) if args.resume else None
     config = BCLNetConfig.from_dict(ckpt["config"]) if ckpt else \
-        BCLNetConfig(clusters=args.clusters, eight_point=args.eight_point)
+        BCLNetConfig(clusters=args.clusters, eight_point=args.eight_point,
+                     channels=args.channels, graph=args.graph)
     torch.manual_seed(args.seed)  # the initial weights follow --seed (a resume restores its state)
     model = BCLNet(config).to(device).train()
     if args.init and not ckpt:
@@ -532,6 +544,10 @@ def train(args: argparse.Namespace, group: ProcessGroup | None = None) -> dict:
         BCLNetLoss.for_run(args.iters).essential_start
     loss_fn = BCLNetLoss(essential_start=ess_start,
                          essential_weight=args.essential_weight)
+    teacher = None
+    if args.teacher:
+        from bclfilter.weights import load_model
+        teacher = load_model(args.teacher, device=device, precision="fp32")
     pool = None
     if args.h5:
         draw = h5_source(args.h5, args.n, local_batch)
@@ -637,6 +653,13 @@ def train(args: argparse.Namespace, group: ProcessGroup | None = None) -> dict:
             with autocast(step_precision, device):   # loss below in float32
                 out = step_model(xs)
             loss, parts = loss_fn(out, ys, virt, step)
+            if teacher is not None:
+                with torch.no_grad():
+                    t_out = teacher(xs)
+                distill = distillation_loss(out, t_out)
+                parts["distill"] = float(distill.detach())
+                loss = loss + args.distill_weight * distill
+                parts["loss"] = float(loss.detach())
             if not torch.isfinite(loss):
                 skipped = f"non-finite loss ({float(loss)})"
             else:

@@ -126,7 +126,7 @@ class BCLNet(nn.Module):
         super().__init__()
         self.config = config = config or BCLNetConfig()
         common = dict(channels=config.channels, clusters=config.clusters, heads=config.heads,
-                      reduction=config.reduction)
+                      reduction=config.reduction, shared_graph=config.graph == "shared")
         self.pruning_0 = PruningModule(4, k=config.knn[0], groups=config.groups[0], head=False,
                                        **common)
         self.pruning_1 = PruningModule(6, k=config.knn[1], groups=config.groups[1], head=True,

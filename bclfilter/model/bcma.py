@@ -39,11 +39,11 @@ class BCMAttention(nn.Module):
                                "v_embed": "value_filter", "q_graph": "gcn_q",
                                "k_graph": "gcn_k", "v_graph": "gcn_v"}
 
-    def forward(self, z: torch.Tensor) -> torch.Tensor:
+    def forward(self, z: torch.Tensor, graph: torch.Tensor | None = None) -> torch.Tensor:
         b, c, n = z.shape
-        q = self.q_graph(self.q_embed(z)).reshape(b, self.heads, c // self.heads, n)
-        k = self.k_graph(self.k_embed(z)).reshape(b, self.heads, c // self.heads, n)
-        v = self.v_graph(self.v_embed(z)).reshape(b, self.heads, c // self.heads, n)
+        q = self.q_graph(self.q_embed(z), graph).reshape(b, self.heads, c // self.heads, n)
+        k = self.k_graph(self.k_embed(z), graph).reshape(b, self.heads, c // self.heads, n)
+        v = self.v_graph(self.v_embed(z), graph).reshape(b, self.heads, c // self.heads, n)
         q = F.normalize(q, dim=-1)
         k = F.normalize(k, dim=-1)
         attn = torch.softmax(torch.matmul(q, k.transpose(-2, -1)) * self.temperature, dim=-1)
@@ -52,7 +52,11 @@ class BCMAttention(nn.Module):
 
 
 class BCMA(nn.Module):
-    """``x = x + Attn(LN1(x)); x = x + ResNetBlock(LN2(x))``. ``(B, C, N)`` -> ``(B, C, N)``."""
+    """``x = x + Attn(LN1(x)); x = x + ResNetBlock(LN2(x))``. ``(B, C, N)`` -> ``(B, C, N)``.
+
+    ``graph``: an optional ``(B, N, k)`` k-NN graph for all three graph convolutions (see
+    ``BCLNetConfig.graph``); by default each builds its own.
+    """
 
     def __init__(self, channels: int, heads: int, k: int, groups: int):
         super().__init__()
@@ -62,6 +66,6 @@ class BCMA(nn.Module):
         self.ffn = ResNetBlock(channels, channels)
         self.official_names = {"attention": "attn"}
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        x = x + self.attention(layer_norm_channels(x, self.norm1))
+    def forward(self, x: torch.Tensor, graph: torch.Tensor | None = None) -> torch.Tensor:
+        x = x + self.attention(layer_norm_channels(x, self.norm1), graph)
         return x + self.ffn(layer_norm_channels(x, self.norm2))

@@ -34,9 +34,9 @@ class RecalibrationWeight(nn.Module):
                                "global_bn1": "global_att.2", "global_conv2": "global_att.4",
                                "global_bn2": "global_att.5"}
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, graph: torch.Tensor | None = None) -> torch.Tensor:
         p = self.project(x)
-        local = self.local(self.knn_project(p))                      # (B, C, N)
+        local = self.local(self.knn_project(p), graph)                      # (B, C, N)
         g = p.mean(dim=2, keepdim=True)                              # (B, C, 1)
         g = self.global_bn2(self.global_conv2(torch.relu(self.global_bn1(self.global_conv1(g)))))
         return torch.sigmoid(local + g)
@@ -46,7 +46,7 @@ class BCR(nn.Module):
     """``x1 = ResNetBlock(2C->C)(concat); x = x1 * weight(x1); 3 x ResNetBlock(C)``.
 
     Input ``(B, 2C, N)`` (BCMA output and Order-Aware output concatenated), output
-    ``(B, C, N)``.
+    ``(B, C, N)``; ``graph`` as in ``BCMA``.
     """
 
     def __init__(self, channels: int, k: int, groups: int, reduction: int):
@@ -56,6 +56,6 @@ class BCR(nn.Module):
         self.blocks = nn.Sequential(*(ResNetBlock(channels, channels) for _ in range(3)))
         self.official_names = {"fuse": "resnet_1", "weight": "Weight", "blocks": "resnet_2"}
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, graph: torch.Tensor | None = None) -> torch.Tensor:
         x1 = self.fuse(x)
-        return self.blocks(x1 * self.weight(x1))
+        return self.blocks(x1 * self.weight(x1, graph))

@@ -15,6 +15,8 @@ LIMITS = {"channels": 1024, "clusters": 4096, "knn": 128, "groups": 128, "heads"
 
 
 EIGHT_POINTS = ("official", "conditioned")
+#: Where the graph convolutions' k-NN graphs come from (``BCLNetConfig.graph``).
+GRAPHS = ("per_conv", "shared")
 
 #: Most re-solves ``BCLNetConfig.irls_steps`` may ask for.
 IRLS_MAX = 100
@@ -103,6 +105,12 @@ class BCLNetConfig:
         irls_final_threshold: the last re-solve's threshold; the thresholds fall geometrically
             from ``inlier_threshold`` to it over the ``irls_steps`` re-solves
             (:attr:`irls_thresholds`). Must lie in ``(0, inlier_threshold]``.
+        graph: ``"per_conv"`` (the paper, official checkpoints): each of a pruning module's
+            eight graph convolutions searches the k-NN graph of its own input, 16 searches
+            over all N^2 pairs per forward; ``"shared"``: each pruning module searches once,
+            on its encoder's output, and its eight graph convolutions share that graph (the
+            fast model, ``load_model("fast")``). No parameters: either loads any state dict,
+            but weights trained with one are only accurate with it.
     """
 
     channels: int = 128
@@ -117,12 +125,15 @@ class BCLNetConfig:
     eight_point: str = "official"
     irls_steps: int = 0
     irls_final_threshold: float = 1e-7
+    graph: str = "per_conv"
 
     def __post_init__(self) -> None:
         _check_ranges(self)
         if self.eight_point not in EIGHT_POINTS:
             raise ValueError(f"BCLNetConfig.eight_point must be one of {EIGHT_POINTS}, got "
                              f"{self.eight_point!r}")  # before anything is built from these numbers
+        if self.graph not in GRAPHS:
+            raise ValueError(f"BCLNetConfig.graph must be one of {GRAPHS}, got {self.graph!r}")
         object.__setattr__(self, "knn", tuple(int(k) for k in self.knn))
         object.__setattr__(self, "groups", tuple(int(g) for g in self.groups))
         if len(self.knn) != 2 or len(self.groups) != 2:

@@ -191,7 +191,9 @@ class GroupedGraphConv(nn.Module):
         k: neighbours per point.
         groups: number of neighbour groups (``k`` must be a multiple).
 
-    Input ``(B, C, N)``, output ``(B, C, N)``.
+    ``forward(x, idx=None)``: ``x (B, C, N)`` -> ``(B, C, N)``. ``idx (B, N, k')``, ``k' >= k``,
+    is a k-NN graph computed elsewhere (nearest first; its first ``k`` columns are used); by
+    default the convolution builds the graph of its own input, as the paper does.
     """
 
     def __init__(self, channels: int, k: int, groups: int):
@@ -210,16 +212,19 @@ class GroupedGraphConv(nn.Module):
 
         self.impl = "fast"
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, idx: torch.Tensor | None = None) -> torch.Tensor:
+        if idx is not None:
+            idx = idx[..., :self.k]
         if self.impl == "fast":
-            return self._forward_fast(x)
-        return self._forward_reference(x)
+            return self._forward_fast(x, idx)
+        return self._forward_reference(x, idx)
 
-    def _forward_fast(self, x: torch.Tensor) -> torch.Tensor:
+    def _forward_fast(self, x: torch.Tensor, idx: torch.Tensor | None) -> torch.Tensor:
         b, c, n = x.shape
         k, g = self.k, self.groups
         s = k // g
-        idx = knn_graph(x, k)                                        # (B, N, k)
+        if idx is None:
+            idx = knn_graph(x, k)                                    # (B, N, k)
         w = self.group_conv.weight[:, :, 0, :]                       # (C, 2C, s)
         w_centre = (w[:, :c] + w[:, c:]).sum(dim=2)                  # (C, C)
         w_taps = w[:, c:].permute(2, 0, 1).reshape(s * c, c)         # (s*C, C): tap-major
@@ -249,9 +254,10 @@ class GroupedGraphConv(nn.Module):
             out = _batch_norm_rows(out, self.aggregate_bn)
         return torch.relu(out).view(b, n, c).transpose(1, 2)
 
-    def _forward_reference(self, x: torch.Tensor) -> torch.Tensor:
-        with float32_region(x.device):
-            idx = knn_indices(_at_least_float32(x), self.k)
+    def _forward_reference(self, x: torch.Tensor, idx: torch.Tensor | None) -> torch.Tensor:
+        if idx is None:
+            with float32_region(x.device):
+                idx = knn_indices(_at_least_float32(x), self.k)
         edges = edge_features(x, idx)                                # (B, 2C, N, k)
         out = torch.relu(self.group_bn(self.group_conv(edges)))     # (B, C, N, groups)
         out = torch.relu(self.aggregate_bn(self.aggregate_conv(out)))  # (B, C, N, 1)

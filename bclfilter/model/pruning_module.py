@@ -12,6 +12,7 @@ from torch import nn
 
 from bclfilter.model.bcma import BCMA
 from bclfilter.model.bcr import BCR
+from bclfilter.model.graph_conv import knn_graph
 from bclfilter.model.layers import Conv1x1, PointwiseBlock
 from bclfilter.model.order_aware import OrderAwareBranch
 from bclfilter.model.precision import float32_region
@@ -36,8 +37,8 @@ class ConsensusStage(nn.Module):
         self.official_names = {"bcma": f"resfomer_{index}", "order_aware": "",
                                "bcr": f"embed_0{index}"}
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.bcr(torch.cat([self.bcma(x), self.order_aware(x)], dim=1))
+    def forward(self, x: torch.Tensor, graph: torch.Tensor | None = None) -> torch.Tensor:
+        return self.bcr(torch.cat([self.bcma(x, graph), self.order_aware(x)], dim=1), graph)
 
 
 class PruningModule(nn.Module):
@@ -49,13 +50,18 @@ class PruningModule(nn.Module):
         channels, clusters, k, groups, heads, reduction: see ``BCLNetConfig``.
         head: whether this module carries the final head (ResNet block + conv1x1 C->2) that
             predicts the eight-point mask and weight logits (module 1 only).
+        shared_graph: search one k-NN graph on the encoder's output and give it to every
+            graph convolution of both stages (``BCLNetConfig.graph == "shared"``) instead of
+            letting each search its own.
 
     ``forward(x)``: ``x (B, in_channels, N)`` -> ``(features (B, C, N), w0 (B, N), w1 (B, N))``.
     """
 
     def __init__(self, in_channels: int, channels: int, clusters: int, k: int, groups: int,
-                 heads: int, reduction: int, head: bool):
+                 heads: int, reduction: int, head: bool, shared_graph: bool = False):
         super().__init__()
+        self.k = k
+        self.shared_graph = shared_graph
         self.stem = PointwiseBlock(in_channels, channels)
         self.encoder = nn.Sequential(*(ResNetBlock(channels, channels) for _ in range(3)))
         self.stage_a = ConsensusStage(channels, clusters, k, groups, heads, reduction, 1)
@@ -76,9 +82,10 @@ class PruningModule(nn.Module):
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         out = self.encoder(self.stem(x))
-        out = self.stage_a(out)
+        graph = knn_graph(out, self.k) if self.shared_graph else None
+        out = self.stage_a(out, graph)
         w0 = self._classify(self.classifier_0, out)
-        out = self.refine(self.stage_b(out))
+        out = self.refine(self.stage_b(out, graph))
         w1 = self._classify(self.classifier_1, out)
         return out, w0, w1
 

@@ -160,3 +160,66 @@ def test_guide_scores_are_the_first_solves_verification():
     assert a.guide_scores is a.scores
     assert torch.equal(b.guide_scores, a.scores)
     assert not torch.allclose(b.scores, a.scores, atol=1e-3)
+
+
+def _graph_searches(model, x, monkeypatch):
+    """How many k-NN searches one forward of ``model`` runs."""
+    import bclfilter.model.graph_conv as gc
+    import bclfilter.model.pruning_module as pm
+    calls = []
+    real = gc.knn_graph
+
+    def counting(features, k):
+        calls.append((tuple(features.shape), k))
+        return real(features, k)
+    monkeypatch.setattr(gc, "knn_graph", counting)
+    monkeypatch.setattr(pm, "knn_graph", counting)
+    with torch.no_grad():
+        out = model(x)
+    return calls, out
+
+
+def test_shared_graph_searches_once_per_pruning_module(monkeypatch):
+    torch.manual_seed(0)
+    x = torch.randn(1, 200, 4)
+    per_conv = BCLNet(BCLNetConfig(channels=16, clusters=8)).eval()
+    shared = BCLNet(BCLNetConfig(channels=16, clusters=8, graph="shared")).eval()
+    shared.load_state_dict(per_conv.state_dict())   # no parameters of its own
+    calls, _ = _graph_searches(per_conv, x, monkeypatch)
+    assert len(calls) == 16
+    calls, out = _graph_searches(shared, x, monkeypatch)
+    # one search per module: module 0 on all 200 points (k 9), module 1 on the kept 100 (k 6)
+    assert calls == [((1, 16, 200), 9), ((1, 16, 100), 6)]
+    assert out.E_hat.shape == (1, 3, 3) and torch.isfinite(out.scores).all()
+
+
+def test_shared_graph_is_the_encoders_graph_in_every_convolution(monkeypatch):
+    """Each graph convolution of a shared-graph module sees the k-NN graph of the module's
+    encoder output, and the reference implementation gives the same forward."""
+    from bclfilter.model.graph_conv import GroupedGraphConv, knn_indices
+    torch.manual_seed(1)
+    x = torch.randn(1, 150, 4)
+    model = BCLNet(BCLNetConfig(channels=16, clusters=8, graph="shared")).eval()
+    seen = []
+    original = GroupedGraphConv.forward
+
+    def spy(self, feats, idx=None):
+        seen.append(idx)
+        return original(self, feats, idx)
+    monkeypatch.setattr(GroupedGraphConv, "forward", spy)
+    with torch.no_grad():
+        enc = model.pruning_0.encoder(model.pruning_0.stem(x.transpose(1, 2)))
+        fast = model(x)
+        expected = knn_indices(enc, 9)
+        assert len(seen) == 16 and all(i is not None for i in seen)
+        assert all(torch.equal(i, seen[0]) for i in seen[:8])
+        assert torch.equal(seen[0], expected)
+        ref = model.set_impl("reference")(x)
+    for a, b in zip(fast.logits, ref.logits):   # the per-conv model agrees to 7e-4 here
+        assert torch.allclose(a, b, atol=1e-3)
+    assert all(torch.equal(a, b) for a, b in zip(fast.kept, ref.kept))
+
+
+def test_graph_setting_is_checked():
+    with pytest.raises(ValueError, match="graph must be one of"):
+        BCLNetConfig(graph="coords")

@@ -2,6 +2,7 @@
 
 import math
 
+import pytest
 import torch
 
 from bclfilter.model import BCLNetOutput
@@ -77,3 +78,20 @@ def test_essential_term_switches_on_after_warm_up():
     assert math.isclose(after.item() - before.item(), 0.5 * parts["ess"], rel_tol=1e-6)
     assert BCLNetLoss.for_run(500_000).essential_start == 20_000
     assert BCLNetLoss.for_run(10_000).essential_start == 400
+
+
+def test_distillation_is_smallest_where_the_student_agrees_with_the_teacher():
+    from types import SimpleNamespace
+    from weights_tools.loss import distillation_loss
+    torch.manual_seed(0)
+    t = [torch.randn(2, 50), torch.randn(2, 50)]
+    teacher = SimpleNamespace(logits=t + [torch.randn(2, 25)])
+    same = [v.clone().requires_grad_(True) for v in t]
+    at_teacher = distillation_loss(SimpleNamespace(logits=same + [torch.zeros(2, 7)]), teacher)
+    at_teacher.backward()
+    assert all(v.grad.abs().max() < 1e-6 for v in same)   # its minimum
+    moved = [v + 1.0 for v in t]
+    assert distillation_loss(SimpleNamespace(logits=moved), teacher) > at_teacher + 0.05
+    # only the first module's two maps count: changing the later ones changes nothing
+    other = SimpleNamespace(logits=t + [torch.randn(2, 25) * 10])
+    assert distillation_loss(other, teacher) == pytest.approx(float(at_teacher))

@@ -428,3 +428,25 @@ def test_real_mix_replaces_the_share_of_pairs_with_real_ones_at_the_batchs_n(tmp
     assert 0.18 < np.mean(shares) / 4 < 0.32
     with pytest.raises(ValueError, match="real-share"):
         real_mix_source(base, str(path), 1.5, 4)
+
+
+def test_a_fast_student_learns_from_a_teacher(tmp_path):
+    """--channels/--graph build the student; --teacher adds the distillation term, which the
+    logged loss carries with its weight."""
+    torch.manual_seed(0)
+    teacher = BCLNet(BCLNetConfig(clusters=8)).eval()
+    path = tmp_path / "teacher.pt"
+    torch.save({"model": teacher.state_dict(), "config": teacher.config.to_dict()}, path)
+    out = tmp_path / "student"
+    train(build_parser().parse_args(SMALL + [
+        "--out", str(out), "--iters", "2", "--val-every", "0", "--channels", "16",
+        "--graph", "shared", "--teacher", str(path), "--distill-weight", "2.5",
+        "--essential-start", "100"]))
+    saved = torch.load(out / "last.pt", weights_only=True)
+    assert saved["config"]["channels"] == 16 and saved["config"]["graph"] == "shared"
+    rows = [json.loads(x) for x in (out / "log.jsonl").read_text().splitlines()]
+    steps = [r for r in rows if r["kind"] == "train"]
+    assert len(steps) == 2
+    for r in steps:
+        assert r["distill"] > 0
+        assert r["loss"] == pytest.approx(r["cls"] + 2.5 * r["distill"], rel=1e-5)
