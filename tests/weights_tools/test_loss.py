@@ -82,6 +82,7 @@ def test_essential_term_switches_on_after_warm_up():
 
 def test_distillation_is_smallest_where_the_student_agrees_with_the_teacher():
     from types import SimpleNamespace
+
     from weights_tools.loss import distillation_loss
     torch.manual_seed(0)
     t = [torch.randn(2, 50), torch.randn(2, 50)]
