@@ -286,7 +286,7 @@ class BCLFilter:
                 "num_inliers": r.num_inliers, "backend": r.backend, "fallback": r.fallback,
                 "timings": r.timings, "threshold_normalized": prep["threshold_n"],
                 "focal_mean": prep["focal"], "weights": self.weights,
-                "degenerate": prep.get("degenerate")}
+                "degenerate": prep.get("degenerate"), "network_points": r.network_points}
 
     @staticmethod
     def _prepare(points1, points2, K1, K2, dist1, dist2, threshold, n_min: int = 5) -> dict:
@@ -481,7 +481,8 @@ class BCLFilter:
                         "fallback": f"fewer than 5 matches ({len(pairs)}): nothing to verify, "
                                     f"nothing kept", "probabilities": np.zeros(len(pairs)),
                         "kept": np.zeros(0, np.int64), "candidates": np.zeros(0, np.int64),
-                        "timings": {}, "weights": self.weights, "degenerate": None}
+                        "timings": {}, "weights": self.weights, "degenerate": None,
+                        "network_points": None}
             else:
                 r = results[slot]
                 keep = r.inliers

@@ -101,6 +101,10 @@ METHODS: dict[str, MethodSpec] = {
                    True),
         MethodSpec("default+order-top", "as default+order within the network's top subset",
                    "POSELIB", True),
+        MethodSpec("default+net1000", "bclfilter default, the network on at most 1000 "
+                   "evenly spread points", "POSELIB", True, (("network_max_points", 1000),)),
+        MethodSpec("default+net500", "bclfilter default, the network on at most 500 "
+                   "evenly spread points", "POSELIB", True, (("network_max_points", 500),)),
         MethodSpec("poselib+order", "PoseLib, sampling in the matcher's confidence order",
                    "POSELIB", False),
         MethodSpec("adalam+poselib", "AdaLAM + PoseLib", "POSELIB", False),
@@ -112,7 +116,7 @@ FRAME_METHODS = ("default+kp", "adalam+poselib", "adalam+magsac")
 #: Variants of the default path measured on request only.
 VARIANT_METHODS = ("default+clean", "default+noclean", "default+clean0.6i1k",
                    "default+clean0.6i1k-refit", "poselib+order", "default+order",
-                   "default+order-top")
+                   "default+order-top", "default+net1000", "default+net500")
 DEFAULT_METHODS = tuple(m for m in METHODS if m not in FRAME_METHODS + VARIANT_METHODS)
 
 

@@ -66,6 +66,11 @@ class PipelineConfig:
     #: ... and at most ``clean_max_iters``: 17 iterations find an 80 %-inlier model with
     #: probability 0.999, so on a set that is not clean the attempt stays cheap.
     clean_max_iters: int = 100
+    #: Most points the network sees: above it, the network runs on an evenly spread subset
+    #: of this many (``network_subset``), and every point is ranked by its epipolar distance
+    #: under the subset's E, as the full-size verification ranks them anyway. The network's
+    #: time grows faster than N (its k-NN searches visit N^2 pairs); ``None`` sees all.
+    network_max_points: int | None = None
     #: torch threads of the network's forward on CPU (``bclfilter.threads``): ``"auto"``
     #: (the caller's ``torch.get_num_threads()``, capped by the cores other processes leave
     #: free when it starts), an integer >= 1, or ``None`` (torch's count as it is).
@@ -92,6 +97,10 @@ class PipelineConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"PipelineConfig.{name} must be an integer >= 1, got {v!r}")
+        m = self.network_max_points
+        if m is not None and (isinstance(m, bool) or not isinstance(m, int) or m < 64):
+            raise ValueError(f"PipelineConfig.network_max_points must be an integer >= 64 or "
+                             f"None, got {m!r}")
         t = self.threads
         if not (t is None or t == "auto" or (isinstance(t, int) and not isinstance(t, bool)
                                              and t >= 1)):

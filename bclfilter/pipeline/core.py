@@ -43,7 +43,11 @@ from typing import Sequence, Union
 import numpy as np
 import torch
 
-from bclfilter.geometry import essential_projection
+from bclfilter.geometry import (
+    essential_projection,
+    symmetric_epipolar_distance,
+    weighted_eight_point,
+)
 from bclfilter.model import BCLNet
 from bclfilter.pipeline.acceptance import msac_score, rejection, verify
 from bclfilter.pipeline.config import CANDIDATES, DEFAULT_BACKEND, PipelineConfig
@@ -94,6 +98,8 @@ class PipelineResult:
             estimator produced it (``None`` on the network-only path or without ``E``).
         selection: the never-worse check when it ran: ``{"reason", "kept": "guided" |
             "plain", "ms"}``, else ``None``.
+        network_points: how many points the network saw when it saw a subset
+            (``PipelineConfig.network_max_points``), else ``None``.
     """
 
     E: np.ndarray | None
@@ -107,6 +113,7 @@ class PipelineResult:
     R: np.ndarray | None = None
     t: np.ndarray | None = None
     selection: dict | None = None
+    network_points: int | None = None
 
     @property
     def num_inliers(self) -> int:
@@ -316,6 +323,42 @@ def _model_device(model: BCLNet, device) -> torch.device:
     return here
 
 
+def network_subset(n: int, m: int) -> np.ndarray:
+    """The ``m`` of ``n`` input indices the network sees when ``n > m``
+    (``PipelineConfig.network_max_points``): evenly spaced in the caller's order, so the
+    subset is deterministic and spread over whatever order the matcher produced.
+    ``(m,)`` int64, increasing."""
+    return np.floor(np.arange(m) * (n / m)).astype(np.int64)
+
+
+def _full_size_scores(x: np.ndarray, out, j: int, subset: np.ndarray, threshold_net: float,
+                      conditioned: bool, guide: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Scores of all ``N`` points of pair ``j`` of a forward that saw ``x[subset]``: the
+    verification score ``th / (th + d)`` under the network's E (``guide``: the first solve,
+    recomputed from the kept points and their weights, as ``guide_scores`` is), and the kept
+    indices mapped back to the input."""
+    kept = out.kept[1][j]
+    xs = torch.from_numpy(x[subset]).to(out.E_hat.dtype)
+    if guide:
+        e = weighted_eight_point(xs[kept].unsqueeze(0), out.eight_point_weights[j:j + 1],
+                                 conditioned=conditioned)[0]
+    else:
+        e = out.E_hat[j]
+    d = symmetric_epipolar_distance(torch.from_numpy(x).to(e.dtype).unsqueeze(0),
+                                    e.unsqueeze(0))[0]
+    scores = (threshold_net / (threshold_net + d)).double().numpy()
+    return scores, subset[kept.numpy()]
+
+
+def _cpu_output(out):
+    """The parts of a ``BCLNetOutput`` that ``_full_size_scores`` reads, on the CPU in
+    float64."""
+    from types import SimpleNamespace
+    return SimpleNamespace(E_hat=out.E_hat.detach().double().cpu(),
+                           kept=[k.cpu() for k in out.kept],
+                           eight_point_weights=out.eight_point_weights.detach().double().cpu())
+
+
 def estimate_normalized_batch(model: BCLNet | None, pairs: Sequence[tuple[np.ndarray, np.ndarray]],
                               thresholds: float | Sequence[float], *,
                               refine: Refine = DEFAULT_BACKEND, candidates: str = "auto",
@@ -409,14 +452,18 @@ def estimate_normalized_batch(model: BCLNet | None, pairs: Sequence[tuple[np.nda
             if short is not None:
                 results[i] = short
             else:
-                groups.setdefault(n, []).append(i)
+                m = config.network_max_points
+                groups.setdefault(n if m is None else min(n, m), []).append(i)
     if groups:
         dev = _model_device(model, device)
         dtype = next(model.parameters()).dtype  # float32 normally; float64 for exact checks
     for n, idx in groups.items():
         for start in range(0, len(idx), batch_size):
             chunk = idx[start:start + batch_size]
-            x = torch.from_numpy(np.stack([np.concatenate(pairs[i], axis=1) for i in chunk]))
+            full = [np.concatenate(pairs[i], axis=1) for i in chunk]
+            subsets = [network_subset(len(f), n) if len(f) > n else None for f in full]
+            x = torch.from_numpy(np.stack([f if sub is None else f[sub]
+                                           for f, sub in zip(full, subsets)]))
             t0 = time.perf_counter()
             with torch.inference_mode(), network_threads(
                     config.threads if dev.type == "cpu" else None):
@@ -426,11 +473,23 @@ def estimate_normalized_batch(model: BCLNet | None, pairs: Sequence[tuple[np.nda
             # guided by (the first solve's scores; the same where the config has no re-solves)
             scores = (out.scores if refine is None else out.guide_scores).double().cpu().numpy()
             kept = out.kept[1].cpu().numpy().astype(np.int64)
+            out_cpu = None
+            if any(sub is not None for sub in subsets):
+                out_cpu = _cpu_output(out)
             net_ms = _ms(t0) / len(chunk)
             for j, i in enumerate(chunk):
-                results[i] = finish(*pairs[i], thresholds[i], e_hat[j], scores[j], kept[j],
-                                    net_ms, refine, focals[i], candidates, prob, max_iters,
-                                    priors[i], config, quality=qualities[i])
+                s_j, k_j, extra = scores[j], kept[j], 0.0
+                if subsets[j] is not None:
+                    t1 = time.perf_counter()
+                    s_j, k_j = _full_size_scores(
+                        full[j], out_cpu, j, subsets[j], model.config.inlier_threshold,
+                        model.config.eight_point == "conditioned", guide=refine is not None)
+                    extra = _ms(t1)
+                results[i] = finish(*pairs[i], thresholds[i], e_hat[j], s_j, k_j,
+                                    net_ms + extra, refine, focals[i], candidates, prob,
+                                    max_iters, priors[i], config, quality=qualities[i])
+                if subsets[j] is not None:
+                    results[i].network_points = len(subsets[j])
     for r in results:
         if r.E is not None:  # OpenCV's USAC returns E at an arbitrary scale
             r.E = np.asarray(r.E, dtype=np.float64) / np.linalg.norm(r.E)

@@ -193,3 +193,71 @@ def test_clean_shortcut_is_on_by_default_at_0_6_and_off_for_other_estimators(ran
 def test_clean_shortcut_settings_are_checked(bad):
     with pytest.raises(ValueError, match="clean_"):
         PipelineConfig(**bad)
+
+
+def test_network_subset_is_even_increasing_and_deterministic():
+    from bclfilter.pipeline.core import network_subset
+    sub = network_subset(2000, 1000)
+    np.testing.assert_array_equal(sub, np.arange(0, 2000, 2))
+    sub = network_subset(1001, 500)
+    assert len(sub) == 500 and len(np.unique(sub)) == 500
+    assert sub[0] == 0 and sub[-1] >= 1001 - 1001 / 500 - 1 and sub.max() < 1001
+    assert np.all(np.diff(sub) >= 1) and np.all(np.diff(sub) <= 3)
+
+
+@pytest.mark.parametrize("refine", [None, "POSELIB"])
+def test_network_max_points_runs_the_network_on_the_subset_and_ranks_every_point(
+        refine, monkeypatch):
+    """Above ``network_max_points`` the network sees exactly the subset; every point is scored
+    under the subset's E (the first solve for an estimator's ranking), the kept indices refer
+    to the input, and ``network_points`` reports the subset's size."""
+    from bclfilter.geometry import symmetric_epipolar_distance, weighted_eight_point
+    from bclfilter.model import BCLNet, BCLNetConfig
+    from bclfilter.pipeline.core import network_subset
+    torch.manual_seed(0)   # with re-solves, so that the first solve and E_hat differ
+    random_model = BCLNet(BCLNetConfig(channels=16, clusters=8, irls_steps=3,
+                                       eight_point="conditioned")).eval()
+    p, x1, x2, th, f = normalized_pair(5, n=300)
+    seen = []
+    forward = type(random_model).forward
+
+    def spy(self, x):
+        seen.append(x.shape)
+        out = forward(self, x)
+        seen.append(out)
+        return out
+    monkeypatch.setattr(type(random_model), "forward", spy)
+    cfg = PipelineConfig(network_max_points=128, clean_inlier_ratio=None)
+    r = estimate_normalized(random_model, x1, x2, th, refine=refine, focal=f, config=cfg)
+    assert seen[0] == (1, 128, 4)
+    out, sub = seen[1], network_subset(300, 128)
+    assert r.network_points == 128 and r.probabilities.shape == (300,)
+    np.testing.assert_array_equal(r.kept, sub[out.kept[1][0].numpy()])
+    x = torch.from_numpy(np.concatenate([x1, x2], axis=1))
+    if refine is None:
+        e = out.E_hat.double()
+    else:
+        xs = x[sub][out.kept[1][0]].unsqueeze(0)
+        e = weighted_eight_point(xs, out.eight_point_weights.double(),
+                                 conditioned=random_model.config.eight_point == "conditioned")
+    d = symmetric_epipolar_distance(x.unsqueeze(0), e)[0].numpy()
+    tn = random_model.config.inlier_threshold
+    np.testing.assert_allclose(r.probabilities, tn / (tn + d), rtol=1e-4, atol=1e-7)
+    other = out.E_hat.double() if refine is not None else None
+    if other is not None:   # the test tells the two solves apart
+        d_hat = symmetric_epipolar_distance(x.unsqueeze(0), other)[0].numpy()
+        assert not np.allclose(r.probabilities, tn / (tn + d_hat), rtol=1e-2)
+    # the subset's own scores are the network's (up to its float32)
+    net = (out.scores if refine is None else out.guide_scores)[0].double().numpy()
+    np.testing.assert_allclose(r.probabilities[sub], net, rtol=2e-3, atol=1e-6)
+    # at or above N the network sees everything, as without the setting
+    seen.clear()
+    r = estimate_normalized(random_model, x1, x2, th, refine=refine, focal=f,
+                            config=cfg.replace(network_max_points=300))
+    assert seen[0] == (1, 300, 4) and r.network_points is None
+
+
+@pytest.mark.parametrize("bad", [63, 0, 1.5, True, "1000"])
+def test_network_max_points_is_checked(bad):
+    with pytest.raises(ValueError, match="network_max_points"):
+        PipelineConfig(network_max_points=bad)
