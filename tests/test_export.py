@@ -180,3 +180,26 @@ def test_a_foreign_torchscript_file_is_refused(tmp_path):
     torch.jit.save(torch.jit.script(torch.nn.Linear(2, 2)), str(foreign))
     with pytest.raises(ValueError, match="no bclfilter export metadata"):
         load_exported(foreign)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("fmt", ["torchscript", "onnx"])
+def test_a_shared_graph_model_exports_dynamic_in_n(tmp_path, fmt):
+    """The fast model's shared graph is searched by the reference k-NN in the exported graph
+    (no row-chunk loop baked at the example N): the same kept points as eager at other N."""
+    from bclfilter.model import BCLNet, BCLNetConfig
+
+    if fmt == "onnx":
+        pytest.importorskip("onnxruntime")
+        pytest.importorskip("onnxscript")
+    torch.manual_seed(0)
+    model = BCLNet(BCLNetConfig(channels=16, clusters=8, graph="shared")).eval()
+    exported = load_exported(export_model(tmp_path / f"fast.{fmt}", format=fmt,
+                                          model=model, example_n=256))
+    g = torch.Generator().manual_seed(2)
+    for n in (200, 700, 1600):
+        x = torch.rand(1, n, 4, generator=g) * 2 - 1
+        kept, _ = exported.graph(x)
+        with torch.inference_mode():
+            ref = model(x).kept[1][0]
+        assert len(set(kept[0].tolist()) ^ set(ref.tolist())) <= 2

@@ -139,6 +139,14 @@ def knn_graph(features: torch.Tensor, k: int) -> torch.Tensor:
         return knn_indices_chunked(_at_least_float32(features), k)
 
 
+def reference_knn(features: torch.Tensor, k: int) -> torch.Tensor:
+    """The reference implementation's k-NN graph: :func:`knn_indices` (one N x N distance
+    matrix, no loops, so that a traced export keeps N dynamic) in (at least) float32.
+    ``(B, C, N)`` -> ``(B, N, k)``."""
+    with float32_region(features.device):
+        return knn_indices(_at_least_float32(features), k)
+
+
 def group_sums(taps: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
     """Sum of the tap rows of every neighbour group: ``out[i] = sum_t taps[rows[i, t]]``.
 
@@ -256,8 +264,7 @@ class GroupedGraphConv(nn.Module):
 
     def _forward_reference(self, x: torch.Tensor, idx: torch.Tensor | None) -> torch.Tensor:
         if idx is None:
-            with float32_region(x.device):
-                idx = knn_indices(_at_least_float32(x), self.k)
+            idx = reference_knn(x, self.k)
         edges = edge_features(x, idx)                                # (B, 2C, N, k)
         out = torch.relu(self.group_bn(self.group_conv(edges)))     # (B, C, N, groups)
         out = torch.relu(self.aggregate_bn(self.aggregate_conv(out)))  # (B, C, N, 1)

@@ -12,7 +12,7 @@ from torch import nn
 
 from bclfilter.model.bcma import BCMA
 from bclfilter.model.bcr import BCR
-from bclfilter.model.graph_conv import knn_graph
+from bclfilter.model.graph_conv import knn_graph, reference_knn
 from bclfilter.model.layers import Conv1x1, PointwiseBlock
 from bclfilter.model.order_aware import OrderAwareBranch
 from bclfilter.model.precision import float32_region
@@ -62,6 +62,7 @@ class PruningModule(nn.Module):
         super().__init__()
         self.k = k
         self.shared_graph = shared_graph
+        self.impl = "fast"   # how the shared graph is searched, as in GroupedGraphConv
         self.stem = PointwiseBlock(in_channels, channels)
         self.encoder = nn.Sequential(*(ResNetBlock(channels, channels) for _ in range(3)))
         self.stage_a = ConsensusStage(channels, clusters, k, groups, heads, reduction, 1)
@@ -82,7 +83,9 @@ class PruningModule(nn.Module):
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         out = self.encoder(self.stem(x))
-        graph = knn_graph(out, self.k) if self.shared_graph else None
+        graph = None
+        if self.shared_graph:
+            graph = knn_graph(out, self.k) if self.impl == "fast" else reference_knn(out, self.k)
         out = self.stage_a(out, graph)
         w0 = self._classify(self.classifier_0, out)
         out = self.refine(self.stage_b(out, graph))
