@@ -259,5 +259,3 @@ def test_unknown_config_keys_name_the_file(tmp_path):
                         {**BCLNetConfig().to_dict(), "colour": "red"})
     with pytest.raises(WeightsError, match=f"{path}.*unknown BCLNetConfig keys"):
         load_model(path)
-
-
