@@ -299,13 +299,14 @@ class ExportedBCLNet:
         kept, w = self.graph(x)
         x64 = x.detach().to("cpu", torch.float64)
         x2 = torch.gather(x64, 1, kept.unsqueeze(-1).expand(-1, -1, 4))
-        e_hat, residuals, scores, guide = eight_point_and_verify(x64, x2, w.double(),
-                                                                 self.config)
+        e_hat, residuals, scores, guide, e_guide = eight_point_and_verify(
+            x64, x2, w.double(), self.config)
         # kept[0] (module 0's half) is not an output of the file; kept[1] stands in for it
         return BCLNetOutput(logits=[], kept=[kept, kept], E_hat=e_hat.to(x.dtype),
                             residuals=residuals.to(x.dtype),
                             scores=scores.to(x.dtype),
-                            eight_point_weights=w, guide_scores=guide.to(x.dtype))
+                            eight_point_weights=w, guide_scores=guide.to(x.dtype),
+                            E_guide=e_guide.to(x.dtype))
 
 
 def _is_zip(path: Path) -> bool:

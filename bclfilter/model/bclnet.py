@@ -48,6 +48,9 @@ class BCLNetOutput:
             The guided estimators of the default path rank the matches by them: a ranking by
             the re-solved E is narrower, and measured worse for them on the generated suites
             (docs/decisions.md).
+        E_guide: ``(B, 3, 3)`` the first (single) solve those scores come from; ``E_hat``
+            itself when ``config.irls_steps`` is 0. The pipeline scores matches the network
+            did not see under it (``PipelineConfig.network_max_points``).
     """
 
     logits: list[torch.Tensor]
@@ -57,10 +60,13 @@ class BCLNetOutput:
     scores: torch.Tensor
     eight_point_weights: torch.Tensor
     guide_scores: torch.Tensor | None = None
+    E_guide: torch.Tensor | None = None
 
     def __post_init__(self) -> None:
         if self.guide_scores is None:
             self.guide_scores = self.scores
+        if self.E_guide is None:
+            self.E_guide = self.E_hat
 
     @property
     def inliers(self) -> torch.Tensor:
@@ -68,9 +74,17 @@ class BCLNetOutput:
         return self.scores > 0.5
 
 
+def verification_scores(x: torch.Tensor, e: torch.Tensor, threshold: float
+                        ) -> tuple[torch.Tensor, torch.Tensor]:
+    """The full-size verification: ``residuals (B, N)``, the symmetric epipolar distance of
+    ``x (B, N, 4)`` under ``e (B, 3, 3)``, and ``scores = th / (th + residuals)``."""
+    residuals = symmetric_epipolar_distance(x, e)
+    return residuals, threshold / (threshold + residuals)
+
+
 def eight_point_and_verify(x: torch.Tensor, x_kept: torch.Tensor, weights: torch.Tensor,
                            config: BCLNetConfig
-                           ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+                           ) -> tuple[torch.Tensor, ...]:
     """The network's last step: the weighted eight-point on the kept points (conditioned as
     ``config.eight_point`` says, re-solved ``config.irls_steps`` times as
     ``geometry.reweighted_eight_point`` does) and the full-size verification of every input.
@@ -85,19 +99,17 @@ def eight_point_and_verify(x: torch.Tensor, x_kept: torch.Tensor, weights: torch
         ``E_hat (B, 3, 3)``, ``residuals (B, N)`` (symmetric epipolar distance),
         ``scores (B, N)`` (``th / (th + residual)``, ``th = config.inlier_threshold``),
         ``guide_scores (B, N)`` (the same under the first solve; ``scores`` itself when there
-        are no re-solves).
+        are no re-solves), ``E_guide (B, 3, 3)`` (the first solve).
     """
     conditioned = config.eight_point == "conditioned"
     th = config.inlier_threshold
     e_first = weighted_eight_point(x_kept, weights, conditioned=conditioned)
-    residuals = symmetric_epipolar_distance(x, e_first)
-    scores = th / (th + residuals)
+    residuals, scores = verification_scores(x, e_first, th)
     if not config.irls_thresholds:
-        return e_first, residuals, scores, scores
+        return e_first, residuals, scores, scores, e_first
     e_hat = reweighted_eight_point(x_kept, weights, config.irls_thresholds,
                                    conditioned=conditioned, start=e_first)
-    residuals_hat = symmetric_epipolar_distance(x, e_hat)
-    return e_hat, residuals_hat, th / (th + residuals_hat), scores
+    return (e_hat, *verification_scores(x, e_hat, th), scores, e_first)
 
 
 class BCLNet(nn.Module):
@@ -194,9 +206,10 @@ class BCLNet(nn.Module):
         with float32_region(x.device):
             w = torch.exp(weight_logit) * torch.sigmoid(mask_logit)
             w = w / (w.sum(dim=-1, keepdim=True) + 1e-5)
-            e_hat, residuals, scores, guide = eight_point_and_verify(x, x2, w, self.config)
+            e_hat, residuals, scores, guide, e_guide = eight_point_and_verify(x, x2, w,
+                                                                             self.config)
         return BCLNetOutput(
             logits=[w0, w1, w0b, w1b, mask_logit],
             kept=[idx0, torch.gather(idx0, 1, idx1_local)],
             E_hat=e_hat, residuals=residuals, scores=scores, eight_point_weights=w,
-            guide_scores=guide)
+            guide_scores=guide, E_guide=e_guide)

@@ -43,12 +43,9 @@ from typing import Sequence, Union
 import numpy as np
 import torch
 
-from bclfilter.geometry import (
-    essential_projection,
-    symmetric_epipolar_distance,
-    weighted_eight_point,
-)
+from bclfilter.geometry import essential_projection
 from bclfilter.model import BCLNet
+from bclfilter.model.bclnet import verification_scores
 from bclfilter.pipeline.acceptance import msac_score, rejection, verify
 from bclfilter.pipeline.config import CANDIDATES, DEFAULT_BACKEND, PipelineConfig
 from bclfilter.pipeline.refine import (
@@ -331,34 +328,6 @@ def network_subset(n: int, m: int) -> np.ndarray:
     return np.floor(np.arange(m) * (n / m)).astype(np.int64)
 
 
-def _full_size_scores(x: np.ndarray, out, j: int, subset: np.ndarray, threshold_net: float,
-                      conditioned: bool, guide: bool) -> tuple[np.ndarray, np.ndarray]:
-    """Scores of all ``N`` points of pair ``j`` of a forward that saw ``x[subset]``: the
-    verification score ``th / (th + d)`` under the network's E (``guide``: the first solve,
-    recomputed from the kept points and their weights, as ``guide_scores`` is), and the kept
-    indices mapped back to the input."""
-    kept = out.kept[1][j]
-    xs = torch.from_numpy(x[subset]).to(out.E_hat.dtype)
-    if guide:
-        e = weighted_eight_point(xs[kept].unsqueeze(0), out.eight_point_weights[j:j + 1],
-                                 conditioned=conditioned)[0]
-    else:
-        e = out.E_hat[j]
-    d = symmetric_epipolar_distance(torch.from_numpy(x).to(e.dtype).unsqueeze(0),
-                                    e.unsqueeze(0))[0]
-    scores = (threshold_net / (threshold_net + d)).double().numpy()
-    return scores, subset[kept.numpy()]
-
-
-def _cpu_output(out):
-    """The parts of a ``BCLNetOutput`` that ``_full_size_scores`` reads, on the CPU in
-    float64."""
-    from types import SimpleNamespace
-    return SimpleNamespace(E_hat=out.E_hat.detach().double().cpu(),
-                           kept=[k.cpu() for k in out.kept],
-                           eight_point_weights=out.eight_point_weights.detach().double().cpu())
-
-
 def estimate_normalized_batch(model: BCLNet | None, pairs: Sequence[tuple[np.ndarray, np.ndarray]],
                               thresholds: float | Sequence[float], *,
                               refine: Refine = DEFAULT_BACKEND, candidates: str = "auto",
@@ -473,17 +442,17 @@ def estimate_normalized_batch(model: BCLNet | None, pairs: Sequence[tuple[np.nda
             # guided by (the first solve's scores; the same where the config has no re-solves)
             scores = (out.scores if refine is None else out.guide_scores).double().cpu().numpy()
             kept = out.kept[1].cpu().numpy().astype(np.int64)
-            out_cpu = None
-            if any(sub is not None for sub in subsets):
-                out_cpu = _cpu_output(out)
+            # the E the scores come from: the matches the network did not see get theirs too
+            e_rank = (out.E_hat if refine is None else out.E_guide).detach().double().cpu()
             net_ms = _ms(t0) / len(chunk)
             for j, i in enumerate(chunk):
                 s_j, k_j, extra = scores[j], kept[j], 0.0
                 if subsets[j] is not None:
                     t1 = time.perf_counter()
-                    s_j, k_j = _full_size_scores(
-                        full[j], out_cpu, j, subsets[j], model.config.inlier_threshold,
-                        model.config.eight_point == "conditioned", guide=refine is not None)
+                    s_j = verification_scores(torch.from_numpy(full[j]).unsqueeze(0),
+                                              e_rank[j:j + 1],
+                                              model.config.inlier_threshold)[1][0].numpy()
+                    k_j = subsets[j][kept[j]]
                     extra = _ms(t1)
                 results[i] = finish(*pairs[i], thresholds[i], e_hat[j], s_j, k_j,
                                     net_ms + extra, refine, focals[i], candidates, prob,

@@ -242,7 +242,7 @@ def test_network_max_points_runs_the_network_on_the_subset_and_ranks_every_point
                                  conditioned=random_model.config.eight_point == "conditioned")
     d = symmetric_epipolar_distance(x.unsqueeze(0), e)[0].numpy()
     tn = random_model.config.inlier_threshold
-    np.testing.assert_allclose(r.probabilities, tn / (tn + d), rtol=1e-4, atol=1e-7)
+    np.testing.assert_allclose(r.probabilities, tn / (tn + d), rtol=1e-3, atol=1e-7)  # f32 solve
     other = out.E_hat.double() if refine is not None else None
     if other is not None:   # the test tells the two solves apart
         d_hat = symmetric_epipolar_distance(x.unsqueeze(0), other)[0].numpy()
