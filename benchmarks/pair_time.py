@@ -19,7 +19,9 @@ after one warm-up pair:
 * ``network``: the same with ``refine=None``, the network alone.
 
 ``--weights`` compares networks (shipped names or files: ``v2,fast``), ``--net-points``
-settings of ``PipelineConfig.network_max_points`` (the network on a subset of large inputs). ``--load`` runs each
+settings of ``PipelineConfig.network_max_points`` (the network on a subset of large inputs),
+``--guided-min`` of ``PipelineConfig.guided_min_iters`` (PoseLib's minimum iterations behind
+the network). ``--load`` runs each
 configuration beside: ``none``; ``busy`` (one pure-Python busy loop);
 ``bclfilter`` (a second process calling ``find_essential_bcl`` on one pair in a loop, with
 torch's default threads and the default policy). ``--policies`` are the network's thread
@@ -131,6 +133,8 @@ def main(argv=None) -> int:
     ap.add_argument("--threads", type=int, default=2, help="torch.set_num_threads first")
     ap.add_argument("--net-points", default="none",
                     help="comma list of PipelineConfig.network_max_points: none, or a count")
+    ap.add_argument("--guided-min", default="none",
+                    help="comma list of PipelineConfig.guided_min_iters: none, or a count")
     ap.add_argument("--weights", default="v2",
                     help="comma list of weights (shipped names or paths), e.g. v2,fast")
     ap.add_argument("--out", default=None, help="also write the markdown table here")
@@ -150,7 +154,8 @@ def main(argv=None) -> int:
     cleans = [None if c == "none" else float(c) for c in args.clean.split(",")]
     weights = args.weights.split(",")
     net_points = [None if c == "none" else int(c) for c in args.net_points.split(",")]
-    head = (["load", "weights", "net points", "policy", "clean", "N", "pairs", "magsac ms", "poselib ms", "default ms",
+    guided_min = [None if c == "none" else int(c) for c in args.guided_min.split(",")]
+    head = (["load", "weights", "net points", "guided min", "policy", "clean", "N", "pairs", "magsac ms", "poselib ms", "default ms",
              "default / magsac", "network-only ms"] + [f"{s} ms" for s in STAGES])
     lines = [f"CPU: {cpu_model()}, torch threads {args.threads}, "
              f"{os.cpu_count()} CPUs, torch {torch.__version__}, OpenCV {cv2.__version__}", "",
@@ -160,15 +165,16 @@ def main(argv=None) -> int:
     for kind in loads:
         proc = start_load(kind)
         try:
-            for w, m, policy, clean in [(w, m, p, c) for w in weights for m in net_points
-                                        for p in policies for c in cleans]:
+            for w, m, g, policy, clean in [(w, m, g, p, c) for w in weights
+                                           for m in net_points for g in guided_min
+                                           for p in policies for c in cleans]:
                 config = PipelineConfig(threads=policy, clean_inlier_ratio=clean,
-                                        network_max_points=m)
+                                        network_max_points=m, guided_min_iters=g)
                 for n in sizes:
                     rows = run_pairs(pairs[n], config, w)
                     med = {k: statistics.median(v) for k, v in rows.items() if v}
                     mean_n = np.mean([len(q.pts1) for q in pairs[n]])
-                    cells = [kind, w, str(m), str(policy), str(clean), f"{mean_n:.0f}", str(len(pairs[n])),
+                    cells = [kind, w, str(m), str(g), str(policy), str(clean), f"{mean_n:.0f}", str(len(pairs[n])),
                              f"{med['magsac']:.1f}", f"{med['poselib']:.1f}",
                              f"{med['default']:.1f}", f"{med['default'] / med['magsac']:.1f}x",
                              f"{med['network']:.1f}"] + [f"{med[s]:.1f}" for s in STAGES]

@@ -101,15 +101,21 @@ def h5_source(path: str, n: int, batch: int) -> Callable:
 
 def real_mix_source(base: Callable, path: str, share: float, batch: int) -> Callable:
     """``(rng, n=None) -> batch dict``: ``base``'s batch with a ``Binomial(batch, share)``
-    draw of its pairs replaced by real pairs of an OANet-layout file (``real_data export``),
-    at the batch's N. A real pair with at least N matches is preferred; one with fewer gives
-    its matches with replacement (as ``h5_source``)."""
+    draw of its pairs replaced by real pairs of OANet-layout files (``real_data export``;
+    ``path``: one file or a comma list, read as one pool), at the batch's N. A real pair with
+    at least N matches is preferred; one with fewer gives its matches with replacement (as
+    ``h5_source``)."""
     from bclfilter.bench.hdf5 import OANetDataset
 
     if not 0.0 <= share <= 1.0:
         raise ValueError(f"--real-share must be in [0, 1], got {share}")
-    data = OANetDataset(path)
-    sizes = np.array([data[i].xs.shape[0] for i in range(len(data))])
+    files = [OANetDataset(p) for p in str(path).split(",")]
+    index = [(f, i) for f in files for i in range(len(f))]
+    sizes = np.array([f[i].xs.shape[0] for f, i in index])
+
+    def record(k: int):
+        f, i = index[k]
+        return f[i]
 
     def draw(rng: np.random.Generator, n: int | None = None) -> dict:
         b = base(rng, n)
@@ -122,7 +128,7 @@ def real_mix_source(base: Callable, path: str, share: float, batch: int) -> Call
             b["sources"] = list(b["sources"])
         big = np.flatnonzero(sizes >= n_pts)
         for j in range(k):
-            rec = data[int(rng.choice(big) if len(big) else rng.integers(len(data)))]
+            rec = record(int(rng.choice(big) if len(big) else rng.integers(len(index))))
             m = rec.xs.shape[0]
             sel = rng.choice(m, n_pts, replace=m < n_pts)
             t = rec.t.astype(np.float64) / np.linalg.norm(rec.t)
@@ -344,7 +350,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scene", choices=["outdoor", "indoor"], default="outdoor")
     p.add_argument("--h5", help="train on this OANet-layout HDF5 file instead of generated data")
     p.add_argument("--real-h5", help="with --data v2: real pairs (weights_tools.real_data "
-                                      "export) replacing --real-share of each batch's pairs")
+                                      "export; a comma list of files is one pool) replacing "
+                                      "--real-share of each batch's pairs")
     p.add_argument("--real-share", type=float, default=0.25,
                    help="with --real-h5: expected share of real pairs per batch (default 0.25)")
     p.add_argument("--data", choices=["v1", "v2"], default="v1",

@@ -105,6 +105,9 @@ METHODS: dict[str, MethodSpec] = {
                    "evenly spread points", "POSELIB", True, (("network_max_points", 1000),)),
         MethodSpec("default+net500", "bclfilter default, the network on at most 500 "
                    "evenly spread points", "POSELIB", True, (("network_max_points", 500),)),
+        MethodSpec("default+gmin100", "bclfilter default, PoseLib behind the network at "
+                   "least 100 iterations (PoseLib's own minimum: 1000)", "POSELIB", True,
+                   (("guided_min_iters", 100),)),
         MethodSpec("poselib+order", "PoseLib, sampling in the matcher's confidence order",
                    "POSELIB", False),
         MethodSpec("adalam+poselib", "AdaLAM + PoseLib", "POSELIB", False),
@@ -116,7 +119,7 @@ FRAME_METHODS = ("default+kp", "adalam+poselib", "adalam+magsac")
 #: Variants of the default path measured on request only.
 VARIANT_METHODS = ("default+clean", "default+noclean", "default+clean0.6i1k",
                    "default+clean0.6i1k-refit", "poselib+order", "default+order",
-                   "default+order-top", "default+net1000", "default+net500")
+                   "default+order-top", "default+net1000", "default+net500", "default+gmin100")
 DEFAULT_METHODS = tuple(m for m in METHODS if m not in FRAME_METHODS + VARIANT_METHODS)
 
 

@@ -39,6 +39,10 @@ class PipelineConfig:
     small_n: int = 100
     #: PoseLib's iteration bound behind the network: ``max(max_iters, poselib_max_iters)``.
     poselib_max_iters: int = 10_000
+    #: ... and at least ``guided_min_iters`` before PoseLib's dynamic stop may end it
+    #: (``None``: PoseLib's own 1000). On a well-ranked subset the stop would come after
+    #: tens of iterations; the minimum is most of the guided stage's time.
+    guided_min_iters: int | None = None
     #: Guided-model inlier ratio from which a plain run competes ("any sampler succeeds").
     high_inlier_ratio: float = 0.6
     #: Guided-model inlier ratio below which it is suspect; a plain run (PoseLib at
@@ -97,6 +101,10 @@ class PipelineConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"PipelineConfig.{name} must be an integer >= 1, got {v!r}")
+        g = self.guided_min_iters
+        if g is not None and (isinstance(g, bool) or not isinstance(g, int) or g < 1):
+            raise ValueError(f"PipelineConfig.guided_min_iters must be an integer >= 1 or None, "
+                             f"got {g!r}")
         m = self.network_max_points
         if m is not None and (isinstance(m, bool) or not isinstance(m, int) or m < 64):
             raise ValueError(f"PipelineConfig.network_max_points must be an integer >= 64 or "

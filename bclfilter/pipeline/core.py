@@ -59,6 +59,7 @@ from bclfilter.pipeline.refine import (
     select_candidates,
 )
 from bclfilter.robust import EssentialBackend, get_backend
+from bclfilter.robust.poselib import PoseLibBackend
 from bclfilter.threads import network_threads
 
 __all__ = ["PipelineResult", "clean_shortcut", "estimate_normalized",
@@ -239,8 +240,12 @@ def finish(x1n, x2n, threshold, e_hat, scores, kept, network_ms, refine, focal, 
         # best-ranked first (stable); PoseLib samples uniformly within the "top" subset
         order = (None if mode in ("top", "prior")
                  else np.argsort(-rank[cand], kind="stable"))
-        est = backend.estimate(x1n[cand], x2n[cand], threshold, prob=prob, max_iters=max_iters,
-                               order=order)
+        guided = backend
+        if config.guided_min_iters is not None and isinstance(backend, PoseLibBackend) \
+                and backend.min_iters is None:
+            guided = PoseLibBackend(min_iters=config.guided_min_iters)
+        est = guided.estimate(x1n[cand], x2n[cand], threshold, prob=prob, max_iters=max_iters,
+                              order=order)
         timings["guided"] = _ms(t0)
         model = as_model(est)
         failure = None if est.ok else f"{backend.name} failed: {est.error}"
@@ -284,7 +289,6 @@ def clean_shortcut(x1n, x2n, threshold, refine, focal, prob, max_iters,
     if config.clean_inlier_ratio is None or refine is None or \
             _backend(refine, focal).name != "POSELIB":
         return None
-    from bclfilter.robust.poselib import PoseLibBackend
 
     t0 = time.perf_counter()
     n = len(x1n)

@@ -261,3 +261,34 @@ def test_network_max_points_runs_the_network_on_the_subset_and_ranks_every_point
 def test_network_max_points_is_checked(bad):
     with pytest.raises(ValueError, match="network_max_points"):
         PipelineConfig(network_max_points=bad)
+
+
+def test_guided_min_iters_sets_poselibs_minimum_behind_the_network_only(monkeypatch):
+    """The guided PoseLib run gets ``guided_min_iters`` as its minimum (PoseLib's 1000 by
+    default); a plain competing run keeps its own bounds."""
+    from bclfilter.robust import import_poselib
+    poselib = import_poselib()
+    real, seen = poselib.estimate_relative_pose, []
+
+    def spy(x1, x2, c1, c2, opts, bundle):
+        pose, info = real(x1, x2, c1, c2, opts, bundle)
+        seen.append((len(x1), opts["min_iterations"], info["iterations"]))
+        return pose, info
+
+    monkeypatch.setattr(poselib, "estimate_relative_pose", spy)
+    p, x1, x2, th, f = normalized_pair(2, n=800, inlier_ratio=0.4, threshold_px=1.0)
+    runs = {}
+    for g in (None, 20):
+        seen.clear()
+        cfg = PipelineConfig(clean_inlier_ratio=None, guided_min_iters=g)
+        r = estimate_normalized(oracle_net(p), x1, x2, th, focal=f, config=cfg)
+        assert r.fallback is None and rotation_error_deg(r.R, p.R) < 1.0
+        runs[g] = seen[0]
+    assert runs[None][1] == 1000 and runs[None][2] >= 1000
+    assert runs[20][1] == 20 and runs[20][2] < 1000     # the dynamic stop ends it early
+
+
+@pytest.mark.parametrize("bad", [0, 1.5, True, "100"])
+def test_guided_min_iters_is_checked(bad):
+    with pytest.raises(ValueError, match="guided_min_iters"):
+        PipelineConfig(guided_min_iters=bad)

@@ -430,6 +430,24 @@ def test_real_mix_replaces_the_share_of_pairs_with_real_ones_at_the_batchs_n(tmp
         real_mix_source(base, str(path), 1.5, 4)
 
 
+def test_real_mix_reads_a_comma_list_of_files_as_one_pool(tmp_path):
+    from bclfilter.bench.hdf5 import PairRecord, write_pairs
+    from weights_tools.train import real_mix_source
+
+    for name, label in (("a", 3.0), ("b", 5.0)):
+        write_pairs(tmp_path / f"{name}.hdf5",
+                    [PairRecord(xs=np.random.default_rng(0).normal(size=(120, 4)),
+                                ys=np.full(120, label), R=np.eye(3), t=[0.0, 0.0, 1.0])])
+
+    def base(rng, n=None):
+        return {"xs": np.zeros((4, 100, 4), np.float32), "ys": np.zeros((4, 100), np.float32),
+                "E": np.zeros((4, 3, 3), np.float32)}
+
+    draw = real_mix_source(base, f"{tmp_path / 'a.hdf5'},{tmp_path / 'b.hdf5'}", 1.0, 4)
+    labels = {float(y[0]) for s in range(20) for y in draw(np.random.default_rng(s))["ys"]}
+    assert labels == {3.0, 5.0}
+
+
 def test_a_fast_student_learns_from_a_teacher(tmp_path):
     """--channels/--graph build the student; --teacher adds the distillation term, which the
     logged loss carries with its weight."""
