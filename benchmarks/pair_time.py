@@ -155,7 +155,8 @@ def main(argv=None) -> int:
     weights = args.weights.split(",")
     net_points = [None if c == "none" else int(c) for c in args.net_points.split(",")]
     guided_min = [None if c == "none" else int(c) for c in args.guided_min.split(",")]
-    head = (["load", "weights", "net points", "guided min", "policy", "clean", "N", "pairs", "magsac ms", "poselib ms", "default ms",
+    head = (["load", "weights", "net points", "guided min", "policy", "clean", "N", "pairs",
+             "magsac ms", "poselib ms", "default ms",
              "default / magsac", "network-only ms"] + [f"{s} ms" for s in STAGES])
     lines = [f"CPU: {cpu_model()}, torch threads {args.threads}, "
              f"{os.cpu_count()} CPUs, torch {torch.__version__}, OpenCV {cv2.__version__}", "",
@@ -174,7 +175,8 @@ def main(argv=None) -> int:
                     rows = run_pairs(pairs[n], config, w)
                     med = {k: statistics.median(v) for k, v in rows.items() if v}
                     mean_n = np.mean([len(q.pts1) for q in pairs[n]])
-                    cells = [kind, w, str(m), str(g), str(policy), str(clean), f"{mean_n:.0f}", str(len(pairs[n])),
+                    cells = [kind, w, str(m), str(g), str(policy), str(clean),
+                             f"{mean_n:.0f}", str(len(pairs[n])),
                              f"{med['magsac']:.1f}", f"{med['poselib']:.1f}",
                              f"{med['default']:.1f}", f"{med['default'] / med['magsac']:.1f}x",
                              f"{med['network']:.1f}"] + [f"{med[s]:.1f}" for s in STAGES]

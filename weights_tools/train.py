@@ -538,7 +538,8 @@ def train(args: argparse.Namespace, group: ProcessGroup | None = None) -> dict:
     if not 0.0 <= args.ema < 1.0:
         raise ValueError(f"--ema must be in [0, 1) (0 = off), got {args.ema}")
     ema = None
-    if args.ema > 0 and group.main:  # every floating entry of the state dict: parameters and BN statistics
+    # every floating entry of the state dict: parameters and BN statistics
+    if args.ema > 0 and group.main:
         saved = ckpt.get("ema") if ckpt else None
         ema = ({k: v.clone() for k, v in saved.items()} if saved else
                {k: v.detach().clone() for k, v in model.state_dict().items()
