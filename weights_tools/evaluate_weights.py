@@ -18,7 +18,9 @@ weights passed as ``--weights`` / ``$BCLFILTER_WEIGHTS``):
   failures; ``default``, ``default-kp``), gaps 5-6 plain NN (``default``, ``default-kp``);
 * with ``--heldout DATA`` (the built held-out real scenes, ``weights_tools.real_data``):
   ``bclfilter bench --suite images:DATA --gaps covisible --methods bcl,default``, plain NN
-  (``heldout_nn.json``) and ``--ratio 0.8`` (``heldout_ratio.json``), one bucket per scene.
+  (``heldout_nn.json``), ``--ratio 0.8`` (``heldout_ratio.json``) and DISK 2048 with mutual
+  nearest neighbours (``heldout_disk.json``; the ``learned`` extra), one bucket per scene.
+  The v3 rule gates the first two; the DISK rows are printed beside them.
 
 Each writes its own file under ``--out`` (``synthetic-v1.json``, ``rendered-v1.json``,
 ``strecha_*.json``) and ``summary.json`` gathers ``{row: {"mAP5": .., "median": ..}}``
@@ -55,7 +57,9 @@ def _jobs(weights: str, out: Path, heldout: Path | None = None
                               "--weights", weights, "--suite", f"images:{heldout}", "--gaps",
                               "covisible", "--methods", "bcl,default", *extra, "--json",
                               str(out / f"heldout_{style}.json")])
-        for style, extra in (("nn", []), ("ratio", ["--ratio", "0.8"]))]
+        for style, extra in (("nn", []), ("ratio", ["--ratio", "0.8"]),
+                             ("disk", ["--features", "disk", "--matcher", "mutual",
+                                       "--n-features", "2048"]))]
     return real + [
         ("synthetic-v1", bench + ["--suite", "synthetic-v1", "--methods", "default", "--json",
                                   str(out / "synthetic-v1.json")]),
@@ -122,7 +126,7 @@ def summarise(out: Path) -> dict:
     """``{row name: {"mAP5", "median"}}`` from the files a :func:`measure` wrote (a suite
     whose file is not there yet, in a directory that ``--jobs`` filled in part, has no rows)."""
     rows: dict[str, dict] = {}
-    for suite in ("synthetic-v1", "rendered-v1", "heldout_nn", "heldout_ratio"):
+    for suite in ("synthetic-v1", "rendered-v1", "heldout_nn", "heldout_ratio", "heldout_disk"):
         if not (out / f"{suite}.json").is_file():
             continue
         res = json.loads((out / f"{suite}.json").read_text())

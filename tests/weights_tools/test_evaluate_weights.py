@@ -194,3 +194,6 @@ def test_heldout_jobs_only_with_a_folder(tmp_path):
     assert "--ratio" not in jobs["heldout_nn"] and "0.8" in jobs["heldout_ratio"]
     assert f"images:{tmp_path / 'data'}" in jobs["heldout_nn"]
     assert "covisible" in jobs["heldout_ratio"] and "bcl,default" in jobs["heldout_nn"]
+    disk = jobs["heldout_disk"]
+    assert disk[disk.index("--features") + 1] == "disk" and "mutual" in disk
+    assert "--ratio" not in disk and "2048" in disk
