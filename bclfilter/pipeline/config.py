@@ -41,7 +41,8 @@ class PipelineConfig:
     poselib_max_iters: int = 10_000
     #: ... and at least ``guided_min_iters`` before PoseLib's dynamic stop may end it
     #: (``None``: PoseLib's own 1000). On a well-ranked subset the stop would come after
-    #: tens of iterations; the minimum is most of the guided stage's time.
+    #: tens of iterations; the minimum is most of the guided stage's time. A PoseLib backend
+    #: object passed as ``refine`` with its own ``min_iters`` keeps that.
     guided_min_iters: int | None = None
     #: Guided-model inlier ratio from which a plain run competes ("any sampler succeeds").
     high_inlier_ratio: float = 0.6

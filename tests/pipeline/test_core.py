@@ -265,7 +265,7 @@ def test_network_max_points_is_checked(bad):
 
 def test_guided_min_iters_sets_poselibs_minimum_behind_the_network_only(monkeypatch):
     """The guided PoseLib run gets ``guided_min_iters`` as its minimum (PoseLib's 1000 by
-    default); a plain competing run keeps its own bounds."""
+    default); the clean-input shortcut's run before it keeps its own minimum."""
     from bclfilter.robust import import_poselib
     poselib = import_poselib()
     real, seen = poselib.estimate_relative_pose, []
@@ -280,10 +280,13 @@ def test_guided_min_iters_sets_poselibs_minimum_behind_the_network_only(monkeypa
     runs = {}
     for g in (None, 20):
         seen.clear()
-        cfg = PipelineConfig(clean_inlier_ratio=None, guided_min_iters=g)
+        cfg = PipelineConfig(guided_min_iters=g)     # 40 % inliers: the shortcut does not fire
         r = estimate_normalized(oracle_net(p), x1, x2, th, focal=f, config=cfg)
-        assert r.fallback is None and rotation_error_deg(r.R, p.R) < 1.0
-        runs[g] = seen[0]
+        assert r.fallback is None and r.backend == "BCLNET+POSELIB"
+        assert rotation_error_deg(r.R, p.R) < 1.0
+        assert len(seen) == 2 and seen[0][0] == len(x1)        # shortcut on all, then guided
+        assert seen[0][1] == cfg.clean_min_iters
+        runs[g] = seen[1]
     assert runs[None][1] == 1000 and runs[None][2] >= 1000
     assert runs[20][1] == 20 and runs[20][2] < 1000     # the dynamic stop ends it early
 
